@@ -1,0 +1,1 @@
+"""rcrid benchmarks (``make bench``): each module prints one table, ratios against a baseline."""

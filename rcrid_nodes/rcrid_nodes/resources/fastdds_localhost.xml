@@ -1,0 +1,65 @@
+<?xml version="1.0" encoding="UTF-8" ?>
+<!--
+  rcrid: Fast DDS profile that keeps all DDS traffic on this machine.
+  Loaded through FASTRTPS_DEFAULT_PROFILES_FILE by every process rcrid starts
+  (together with ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT, see README).
+  - no builtin transports (they would bind 0.0.0.0 and join multicast)
+  - shared memory plus UDPv4 restricted to 127.0.0.1
+  - discovery by unicast to 127.0.0.1 only, with enough initial peers
+    (participant ids) for a whole rig and the tests.
+-->
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>rcrid_shm</transport_id>
+      <type>SHM</type>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>rcrid_udp_loopback</transport_id>
+      <type>UDPv4</type>
+      <maxInitialPeersRange>64</maxInitialPeersRange>
+      <interfaceWhiteList>
+        <address>127.0.0.1</address>
+      </interfaceWhiteList>
+    </transport_descriptor>
+  </transport_descriptors>
+
+  <participant profile_name="rcrid_localhost_participant" is_default_profile="true">
+    <rtps>
+      <useBuiltinTransports>false</useBuiltinTransports>
+      <userTransports>
+        <transport_id>rcrid_shm</transport_id>
+        <transport_id>rcrid_udp_loopback</transport_id>
+      </userTransports>
+      <defaultUnicastLocatorList>
+        <locator>
+          <udpv4>
+            <address>127.0.0.1</address>
+          </udpv4>
+        </locator>
+      </defaultUnicastLocatorList>
+      <builtin>
+        <metatrafficUnicastLocatorList>
+          <locator>
+            <udpv4>
+              <address>127.0.0.1</address>
+            </udpv4>
+          </locator>
+        </metatrafficUnicastLocatorList>
+        <initialPeersList>
+          <locator>
+            <udpv4>
+              <address>127.0.0.1</address>
+            </udpv4>
+          </locator>
+        </initialPeersList>
+        <discovery_config>
+          <leaseDuration>
+            <sec>10</sec>
+          </leaseDuration>
+        </discovery_config>
+      </builtin>
+      <participantID>-1</participantID>
+    </rtps>
+  </participant>
+</profiles>

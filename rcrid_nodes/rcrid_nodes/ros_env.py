@@ -1,0 +1,57 @@
+"""Environment for every process rcrid starts: DDS stays on 127.0.0.1.
+
+Fast DDS ignores a missing or malformed profile and then binds 0.0.0.0, so the profile
+path is checked here and the rig test checks the bound sockets with ``ss``.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import resources
+from pathlib import Path
+
+#: Discovery range that does not make Jazzy's rmw add its own unrestricted UDP transport.
+DISCOVERY_RANGE = "SYSTEM_DEFAULT"
+
+
+def dds_profile_path() -> Path:
+    """Path of the packaged loopback-only Fast DDS profile (raises if it is missing)."""
+    path = Path(str(resources.files("rcrid_nodes") / "resources" / "fastdds_localhost.xml"))
+    if not path.is_file():
+        raise FileNotFoundError(f"Fast DDS loopback profile missing: {path}")
+    return path
+
+
+def ros_environment(domain_id: int | None = None, base: dict | None = None) -> dict[str, str]:
+    """Return an environment for a ROS process that keeps DDS on this machine.
+
+    Parameters
+    ----------
+    domain_id : int, optional
+        ``ROS_DOMAIN_ID`` for the process (0-101 on Linux); ``None`` keeps the caller's
+        value (or 0).
+    base : dict, optional
+        Environment to start from; defaults to ``os.environ``.
+
+    Returns
+    -------
+    dict
+        The environment with the Fast DDS profile, discovery range and rmw set.
+    """
+    env = dict(os.environ if base is None else base)
+    env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(dds_profile_path())
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = DISCOVERY_RANGE
+    env["RMW_IMPLEMENTATION"] = "rmw_fastrtps_cpp"
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    if domain_id is not None:
+        if not 0 <= int(domain_id) <= 101:
+            raise ValueError(f"ROS_DOMAIN_ID must be in 0..101, got {domain_id}")
+        env["ROS_DOMAIN_ID"] = str(int(domain_id))
+    env.setdefault("ROS_DOMAIN_ID", "0")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def apply_to_current_process(domain_id: int | None = None) -> None:
+    """Set the loopback DDS environment in this process (before ``rclpy.init``)."""
+    os.environ.update(ros_environment(domain_id))

@@ -1,0 +1,52 @@
+"""Shared fixtures: a private ROS domain per test and the loopback DDS environment."""
+
+from __future__ import annotations
+
+import fcntl
+import os
+from pathlib import Path
+
+import pytest
+
+from rcrid_nodes.ros_env import ros_environment
+
+REPO = Path(__file__).resolve().parents[1]
+_LOCK_DIR = Path("/tmp/rcrid-domains")
+
+
+def _claim_domain() -> tuple[int, object]:
+    """Claim a ROS_DOMAIN_ID no other running test (or test run) holds."""
+    _LOCK_DIR.mkdir(exist_ok=True)
+    start = os.getpid() % 80
+    for i in range(80):
+        d = 10 + (start + i) % 80
+        fh = open(_LOCK_DIR / f"{d}.lock", "w")  # noqa: SIM115 - held for the test
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            fh.close()
+            continue
+        return d, fh
+    raise RuntimeError("no free ROS_DOMAIN_ID in 10..89")
+
+
+@pytest.fixture
+def ros_domain() -> int:
+    """A ROS_DOMAIN_ID reserved for this test."""
+    d, fh = _claim_domain()
+    try:
+        yield d
+    finally:
+        fh.close()
+
+
+@pytest.fixture
+def ros_env(ros_domain: int) -> dict[str, str]:
+    """Environment for processes started by a test: loopback DDS, private domain."""
+    return ros_environment(ros_domain)
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    """Root of the repository checkout."""
+    return REPO
