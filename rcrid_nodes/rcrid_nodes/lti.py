@@ -7,8 +7,8 @@ plain broadcasting (``@``, ``np.linalg.solve``) on the leading axis.
 
 from __future__ import annotations
 
-import numpy as np
 import control
+import numpy as np
 
 #: Sample time of the rig [s] (fs = 2.5 kHz).
 TS: float = 4e-4
@@ -50,6 +50,7 @@ def freqresp(sys: control.StateSpace | control.TransferFunction, f_hz: np.ndarra
     >>> g = control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], TS)
     >>> freqresp(g, [0.0]).shape
     (1, 1, 1)
+
     """
     f = np.atleast_1d(np.asarray(f_hz, dtype=float))
     if not control.isdtime(sys, strict=True):

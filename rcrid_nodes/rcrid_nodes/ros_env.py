@@ -37,6 +37,7 @@ def ros_environment(domain_id: int | None = None, base: dict | None = None) -> d
     -------
     dict
         The environment with the Fast DDS profile, discovery range and rmw set.
+
     """
     env = dict(os.environ if base is None else base)
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(dds_profile_path())

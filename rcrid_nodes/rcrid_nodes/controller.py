@@ -1,0 +1,378 @@
+"""The experimental controller Cexp and serialisation of discrete state-space controllers.
+
+Cexp (paper Section V-A: "an initial Cexp, achieving a bandwidth of 40 Hz") is a
+decentralized motion controller, the same per axis: PID (integrator) + lead + second
+order low-pass, designed from the nominal rigid-body mass only (no knowledge of the
+flexible modes), the way a motion engineer tunes a first controller. Its input is the
+servo error ``e = r2 - y`` [m], its output the feedback force [N]; the controller node
+adds ``r1``.
+
+Controllers travel as JSON/YAML objects ``{"name", "dt", "A", "B", "C", "D"}`` with
+floats written by ``repr`` so a round trip is bit exact (docs/design.md).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import control
+import numpy as np
+
+from rcrid_nodes.lti import TS
+
+#: Default design parameters of Cexp (ratios to the crossover frequency).
+_INTEGRATOR_RATIO = 0.125  # integrator corner at bandwidth / 8
+_LEAD_RATIO = 4.0  # lead zero at bandwidth / 4, pole at bandwidth * 4 (62 deg)
+_LOWPASS_RATIO = 6.0  # 2nd-order low-pass at 6 x bandwidth
+_LOWPASS_ZETA = 0.6
+
+
+def _axis_controller_ct(bandwidth_hz: float) -> control.TransferFunction:
+    """Unnormalised continuous PID-lead-low-pass shape of one axis (gain 1 at DC of PD)."""
+    wc = 2 * np.pi * bandwidth_hz
+    s = control.tf("s")
+    wi = _INTEGRATOR_RATIO * wc
+    wz = wc / _LEAD_RATIO
+    wp = wc * _LEAD_RATIO
+    wl = _LOWPASS_RATIO * wc
+    integrator = (s + wi) / s
+    lead = (s / wz + 1) / (s / wp + 1)
+    lowpass = wl**2 / (s**2 + 2 * _LOWPASS_ZETA * wl * s + wl**2)
+    return integrator * lead * lowpass
+
+
+def _rigid_body_model(mass: float) -> control.StateSpace:
+    """Nominal design model: ZOH of 1/(m s^2) plus one sample of computational delay."""
+    g = control.ss([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0 / mass]], [[1.0, 0.0]], [[0.0]])
+    gd = control.c2d(g, TS, method="zoh")
+    delay = control.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], TS)
+    return control.series(delay, gd)
+
+
+def cexp(mass: float = 20.0, bandwidth_hz: float = 40.0) -> control.StateSpace:
+    """Experimental controller Cexp: decentralized PID + lead + low-pass, discrete.
+
+    Per axis ``C(s) = K (s + wi)/s * (s/wz + 1)/(s/wp + 1) * wl^2/(s^2 + 2 zeta wl s + wl^2)``
+    with ``wi = wc/5``, ``wz = wc/3``, ``wp = 3 wc``, ``wl = 6 wc``, ``zeta = 0.6``,
+    discretised with the Tustin transform prewarped at the crossover ``wc``. The gain
+    ``K`` makes the loop gain with the nominal rigid-body model (ZOH of ``1/(m s^2)``
+    with one sample of computational delay) exactly 1 at ``bandwidth_hz``.
+
+    Parameters
+    ----------
+    mass : float
+        Nominal moving mass per axis [kg] the design assumes.
+    bandwidth_hz : float
+        Crossover frequency of the loop gain [Hz], below Nyquist / 10.
+
+    Returns
+    -------
+    control.StateSpace
+        Discrete 2-input 2-output controller (``dt = TS``), block diagonal, 8 states,
+        input ``e = r2 - y`` [m], output force [N].
+
+    Raises
+    ------
+    ValueError
+        If ``mass`` or ``bandwidth_hz`` is not positive and finite, or the bandwidth
+        is too high for the sample rate.
+
+    Examples
+    --------
+    >>> C = cexp()
+    >>> C.nstates, C.ninputs, C.noutputs
+    (8, 2, 2)
+    """
+    if not np.isfinite(mass) or mass <= 0:
+        raise ValueError(f"cexp: mass must be positive and finite, got {mass!r}")
+    if not np.isfinite(bandwidth_hz) or bandwidth_hz <= 0 or bandwidth_hz > 0.1 / TS / 2:
+        raise ValueError(f"cexp: bandwidth_hz must be in (0, {0.05 / TS}] Hz, got {bandwidth_hz!r}")
+    wc = 2 * np.pi * bandwidth_hz
+    shape_d = control.c2d(control.ss(_axis_controller_ct(bandwidth_hz)), TS, method="tustin",
+                          prewarp_frequency=wc)
+    z = np.exp(1j * wc * TS)
+    loop = _evaluate(shape_d, z) * _evaluate(_rigid_body_model(mass), z)
+    k = 1.0 / abs(loop)
+    axis = control.ss(shape_d.A, shape_d.B, shape_d.C * k, shape_d.D * k, TS)
+    A = np.block([[axis.A, np.zeros_like(axis.A)], [np.zeros_like(axis.A), axis.A]])
+    B = np.block([[axis.B, np.zeros_like(axis.B)], [np.zeros_like(axis.B), axis.B]])
+    C = np.block([[axis.C, np.zeros_like(axis.C)], [np.zeros_like(axis.C), axis.C]])
+    D = np.block([[axis.D, np.zeros_like(axis.D)], [np.zeros_like(axis.D), axis.D]])
+    return control.ss(A, B, C, D, TS)
+
+
+def _evaluate(sys: control.StateSpace, z: complex) -> complex:
+    """SISO discrete state-space response at one point ``z``."""
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    n = A.shape[0]
+    return complex((C @ np.linalg.solve(z * np.eye(n) - A, B) + D)[0, 0])
+
+
+class DiscreteController:
+    """Exact per-sample stepping of a discrete state-space controller.
+
+    ``v[k] = C x[k] + D e[k]``, then ``x[k+1] = A x[k] + B e[k]``; the state is kept
+    across calls.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Discrete controller; checked with :func:`validate_controller`.
+    """
+
+    def __init__(self, sys: control.StateSpace) -> None:
+        validate_controller(sys)
+        self.sys = sys
+        self._A = np.array(sys.A, dtype=float)
+        self._B = np.array(sys.B, dtype=float)
+        self._C = np.array(sys.C, dtype=float)
+        self._D = np.array(sys.D, dtype=float)
+        self.x = np.zeros(self._A.shape[0])
+
+    def step(self, e: np.ndarray) -> np.ndarray:
+        """Controller output for error ``e[k]`` (shape ``(2,)``); advances the state.
+
+        Parameters
+        ----------
+        e : array_like
+            Servo error ``r2[k] - y[k]`` [m], shape ``(2,)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            Feedback force ``v[k]`` [N], shape ``(2,)``.
+        """
+        e = np.asarray(e, dtype=float).reshape(-1)
+        v = self._C @ self.x + self._D @ e
+        self.x = self._A @ self.x + self._B @ e
+        return v
+
+    def reset(self) -> None:
+        """Set the state back to zero."""
+        self.x = np.zeros(self._A.shape[0])
+
+
+def validate_controller(sys: control.StateSpace) -> None:
+    """Check that ``sys`` can run on the rig.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Candidate controller.
+
+    Raises
+    ------
+    ValueError
+        ``"not a state-space system"``, ``"not discrete-time"``, ``"dt ... must equal
+        TS"``, ``"must be 2x2"``, ``"non-finite"`` (NaN/Inf entries) or ``"not proper"``
+        (a transfer function with numerator degree above the denominator's).
+    """
+    if isinstance(sys, control.TransferFunction):
+        num_deg = max(len(np.trim_zeros(np.atleast_1d(n), "f")) for row in sys.num for n in row)
+        den_deg = min(len(np.trim_zeros(np.atleast_1d(d), "f")) for row in sys.den for d in row)
+        if num_deg > den_deg:
+            raise ValueError("controller is not proper (numerator degree exceeds denominator)")
+        raise ValueError("controller is not a state-space system (convert with control.ss)")
+    if not isinstance(sys, control.StateSpace):
+        raise ValueError(f"controller is not a state-space system: {type(sys).__name__}")
+    if not control.isdtime(sys, strict=True) or sys.dt is True:
+        raise ValueError("controller is not discrete-time (needs a numeric dt equal to TS)")
+    if not np.isclose(float(sys.dt), TS, rtol=1e-12, atol=0.0):
+        raise ValueError(f"controller dt = {sys.dt!r} must equal TS = {TS}")
+    if sys.ninputs != 2 or sys.noutputs != 2:
+        raise ValueError(f"controller must be 2x2 (inputs e_x, e_y), got {sys.noutputs}x{sys.ninputs}")
+    for name in ("A", "B", "C", "D"):
+        if not np.all(np.isfinite(np.asarray(getattr(sys, name), dtype=float))):
+            raise ValueError(f"controller matrix {name} has non-finite (NaN/Inf) entries")
+
+
+def _matrix_to_list(m: np.ndarray) -> list[list[float]]:
+    return [[float(v) for v in row] for row in np.asarray(m, dtype=float)]
+
+
+def _matrix_from(obj: object, name: str, shape: tuple[int | None, int | None]) -> np.ndarray:
+    try:
+        m = np.array(obj, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"controller field {name!r} is not a numeric matrix: {exc}") from exc
+    if m.size == 0:
+        m = m.reshape(tuple(0 if s is None else s for s in shape))
+    if m.ndim != 2:
+        raise ValueError(f"controller field {name!r} must be a 2-D matrix, got {m.ndim}-D")
+    return m
+
+
+def controller_to_dict(sys: control.StateSpace, name: str = "Cexp") -> dict:
+    """JSON-safe dictionary of a controller realisation.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Discrete 2x2 controller.
+    name : str
+        Name stored with the realisation.
+
+    Returns
+    -------
+    dict
+        ``{"name", "dt", "A", "B", "C", "D"}``, matrices as nested lists of Python floats
+        (exact under ``repr`` / ``json``).
+
+    Raises
+    ------
+    ValueError
+        If ``sys`` fails :func:`validate_controller`.
+    """
+    validate_controller(sys)
+    return {
+        "name": str(name),
+        "dt": float(sys.dt),
+        "A": _matrix_to_list(sys.A),
+        "B": _matrix_to_list(sys.B),
+        "C": _matrix_to_list(sys.C),
+        "D": _matrix_to_list(sys.D),
+    }
+
+
+def controller_from_dict(d: dict) -> control.StateSpace:
+    """Controller from the dictionary of :func:`controller_to_dict`.
+
+    Parameters
+    ----------
+    d : dict
+        Mapping with keys ``dt``, ``A``, ``B``, ``C``, ``D`` (``name`` optional).
+
+    Returns
+    -------
+    control.StateSpace
+        The discrete controller.
+
+    Raises
+    ------
+    ValueError
+        If a key is missing, matrix sizes are inconsistent, or the controller fails
+        :func:`validate_controller`.
+    """
+    if not isinstance(d, dict):
+        raise ValueError(f"controller description must be a mapping, got {type(d).__name__}")
+    missing = [k for k in ("dt", "A", "B", "C", "D") if k not in d]
+    if missing:
+        raise ValueError(f"controller description misses keys {missing}")
+    D = _matrix_from(d["D"], "D", (None, None))
+    p, m = D.shape
+    A = _matrix_from(d["A"], "A", (0, 0))
+    n = A.shape[0]
+    B = _matrix_from(d["B"], "B", (n, m))
+    C = _matrix_from(d["C"], "C", (p, n))
+    if A.shape != (n, n) or B.shape != (n, m) or C.shape != (p, n):
+        raise ValueError(
+            f"controller matrix sizes inconsistent: A {A.shape}, B {B.shape}, C {C.shape}, "
+            f"D {D.shape}"
+        )
+    try:
+        dt = float(d["dt"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"controller dt is not a number: {d['dt']!r}") from exc
+    if not np.isfinite(dt) or dt <= 0:
+        raise ValueError(f"controller is not discrete-time: dt = {d['dt']!r}")
+    sys = control.ss(A, B, C, D, dt)
+    validate_controller(sys)
+    return sys
+
+
+def controller_to_json(sys: control.StateSpace, name: str = "Cexp") -> str:
+    """JSON text of :func:`controller_to_dict` (floats exact under round trip)."""
+    return json.dumps(controller_to_dict(sys, name))
+
+
+def controller_from_json(s: str) -> control.StateSpace:
+    """Controller from JSON text (see :func:`controller_from_dict`).
+
+    Raises
+    ------
+    ValueError
+        If the text is not valid JSON or not a valid controller description.
+    """
+    try:
+        d = json.loads(s)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"controller JSON is invalid: {exc}") from exc
+    return controller_from_dict(d)
+
+
+def save_controller(sys: control.StateSpace, path: str | Path, name: str = "Cexp") -> None:
+    """Write a controller to ``.json``, ``.yaml``/``.yml`` or ``.npz``.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Discrete 2x2 controller.
+    path : str or pathlib.Path
+        Target file; the suffix selects the format.
+    name : str
+        Name stored with the realisation.
+
+    Raises
+    ------
+    ValueError
+        If the suffix is unsupported or the controller is invalid.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    d = controller_to_dict(sys, name)
+    if suffix == ".json":
+        path.write_text(json.dumps(d, indent=1) + "\n")
+    elif suffix in (".yaml", ".yml"):
+        import yaml
+
+        # PyYAML writes floats with repr, so the round trip is exact.
+        path.write_text(yaml.safe_dump(d, sort_keys=False))
+    elif suffix == ".npz":
+        np.savez(path, name=np.array(d["name"]), dt=np.array(d["dt"]),
+                 A=np.asarray(sys.A, dtype=float), B=np.asarray(sys.B, dtype=float),
+                 C=np.asarray(sys.C, dtype=float), D=np.asarray(sys.D, dtype=float))
+    else:
+        raise ValueError(f"controller file {path}: unsupported suffix {suffix!r} "
+                         "(use .json, .yaml or .npz)")
+
+
+def load_controller(path: str | Path) -> control.StateSpace:
+    """Read a controller written by :func:`save_controller` (or by hand in that format).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        ``.json``, ``.yaml``/``.yml`` or ``.npz`` file with ``dt, A, B, C, D``.
+
+    Returns
+    -------
+    control.StateSpace
+        The discrete controller.
+
+    Raises
+    ------
+    ValueError
+        If the file is missing, has an unsupported suffix or holds an invalid controller
+        (the message names the file).
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if not path.is_file():
+        raise ValueError(f"controller file {path} does not exist")
+    try:
+        if suffix == ".json":
+            return controller_from_json(path.read_text())
+        if suffix in (".yaml", ".yml"):
+            import yaml
+
+            return controller_from_dict(yaml.safe_load(path.read_text()))
+        if suffix == ".npz":
+            with np.load(path, allow_pickle=False) as f:
+                d = {k: f[k] for k in f.files}
+            return controller_from_dict({k: (v.tolist() if k != "name" else str(v))
+                                         for k, v in d.items()})
+    except ValueError as exc:
+        raise ValueError(f"controller file {path}: {exc}") from exc
+    raise ValueError(f"controller file {path}: unsupported suffix {suffix!r} "
+                     "(use .json, .yaml or .npz)")

@@ -1,0 +1,83 @@
+"""Exception and warning classes shared by the whole project.
+
+Every error the library raises on bad input is a :class:`RcridError`, which is a
+``ValueError``, so callers that only know ``ValueError`` still catch it. The message always
+names the problem and where it is (bag, topic, sample index, parameter, ...).
+"""
+
+from __future__ import annotations
+
+
+class RcridError(ValueError):
+    """Base class of every named error of the project."""
+
+
+class ParameterError(RcridError):
+    """A parameter (file, node parameter, command-line value) is unknown, mistyped or out of range."""
+
+
+class CdrError(RcridError):
+    """A serialized CDR message does not have the expected layout."""
+
+
+class BagError(RcridError):
+    """A bag cannot be written or read, or its content breaks the recording contract."""
+
+
+class BagExistsError(BagError):
+    """The output bag directory already holds a bag."""
+
+
+class MissingTopicError(BagError):
+    """A topic required by the reader is not in the bag."""
+
+
+class WrongMessageTypeError(BagError):
+    """A topic in the bag carries a different message type than the contract says."""
+
+
+class NonFiniteSampleError(BagError):
+    """A sample value is NaN or infinite."""
+
+
+class SampleIndexError(BagError):
+    """The sample index of a topic has a gap, a duplicate or is out of order."""
+
+
+class IndexRangeMismatchError(BagError):
+    """The sample topics of a bag do not cover the same range of sample indices."""
+
+
+class TruncatedBagError(BagError):
+    """The bag file ends before its summary: the recording was cut (e.g. SIGKILL).
+
+    Attributes
+    ----------
+    recovered : int
+        Number of complete messages that could be read before the cut.
+
+    """
+
+    def __init__(self, message: str, recovered: int = 0) -> None:
+        super().__init__(message)
+        self.recovered = recovered
+
+
+class CorruptBagError(BagError):
+    """A record of the bag fails its CRC, does not decompress or is malformed."""
+
+
+class MetadataMismatchError(BagError):
+    """``metadata.yaml`` disagrees with the MCAP file it describes."""
+
+
+class BagWarning(UserWarning):
+    """A bag was read, but something about it is not as a complete recording would be."""
+
+
+class MissingMetadataWarning(BagWarning):
+    """The bag directory has no ``metadata.yaml``; the ``.mcap`` file was read directly."""
+
+
+class TruncatedBagWarning(BagWarning):
+    """A truncated bag was read up to its last complete chunk on request."""

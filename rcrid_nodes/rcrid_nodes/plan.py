@@ -1,0 +1,434 @@
+"""Experiment plans and periodic random-phase multisine excitation.
+
+A plan lists the closed-loop experiments of a run (BRIEF section 5, paper Section V):
+identification experiments that make the full 2 x 2 closed-loop response identifiable
+(one experiment per input channel, or orthogonal multisines that share phases and
+differ by a Hadamard sign pattern), and validation experiments on other frequency lines
+and other operating conditions, used to quantify the uncertainty bound gamma.
+
+Experiments run back to back on one global sample counter ``k``; experiment ``e``
+occupies samples ``start_sample <= k < start_sample + n_samples`` with
+``n_samples = (transient_periods + periods) * period_samples``.
+
+The YAML format is documented in ``docs/design.md`` and in ``config/default_plan.yaml``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rcrid_nodes.lti import TS
+
+#: Reference channels in the order of ``r = [r2; r1]`` (columns of the signal arrays).
+CHANNELS: tuple[str, ...] = ("r2_x", "r2_y", "r1_x", "r1_y")
+#: Purposes an experiment can have.
+PURPOSES: tuple[str, ...] = ("identification", "validation")
+#: Frequency-grid types: every line, a log-spaced subset, or the odd lines of the period.
+GRID_TYPES: tuple[str, ...] = ("all", "log", "odd")
+
+_PLAN_KEYS = {"name", "description", "sample_time", "period_samples", "experiments"}
+_EXPERIMENT_KEYS = {
+    "name", "purpose", "condition", "excite", "signs", "period_samples", "grid",
+    "amplitude", "periods", "transient_periods", "seed",
+    # written by to_json (checked against the recomputed values when read back)
+    "start_sample", "n_samples", "lines",
+}
+_GRID_KEYS = {"type", "f_min", "f_max", "n"}
+_AMPLITUDE_KEYS = {"type", "rms", "points"}
+
+
+class PlanError(ValueError):
+    """An experiment plan is malformed; the message names the experiment and key."""
+
+
+def _require(cond: bool, where: str, msg: str) -> None:
+    if not cond:
+        raise PlanError(f"plan: {where}: {msg}")
+
+
+def _as_int(value: Any, where: str, lo: int, hi: int | None = None) -> int:
+    _require(
+        isinstance(value, (int, np.integer)) and not isinstance(value, bool),
+        where, f"must be an integer, got {value!r}",
+    )
+    v = int(value)
+    rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
+    _require(v >= lo and (hi is None or v <= hi), where, f"must be in {rng}, got {v}")
+    return v
+
+
+def _as_float(value: Any, where: str, lo: float | None = None, hi: float | None = None) -> float:
+    _require(
+        isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool),
+        where, f"must be a number, got {value!r}",
+    )
+    v = float(value)
+    _require(math.isfinite(v), where, f"must be finite, got {v}")
+    if lo is not None:
+        _require(v >= lo, where, f"must be >= {lo}, got {v}")
+    if hi is not None:
+        _require(v <= hi, where, f"must be <= {hi}, got {v}")
+    return v
+
+
+def _check_keys(d: Any, allowed: set[str], where: str) -> None:
+    _require(isinstance(d, dict), where, f"must be a mapping, got {type(d).__name__}")
+    unknown = sorted(set(d) - allowed)
+    _require(not unknown, where, f"unknown keys {unknown}; allowed: {sorted(allowed)}")
+
+
+def grid_lines(grid: dict[str, Any], period_samples: int, sample_time: float = TS) -> np.ndarray:
+    """Harmonic indices of the excited DFT bins of one period.
+
+    Parameters
+    ----------
+    grid : dict
+        ``{"type": "all" | "log" | "odd", "f_min": Hz, "f_max": Hz, "n": count}``;
+        ``n`` only for ``log`` (number of log-spaced lines, duplicates merged).
+    period_samples : int
+        Samples per period ``N``; line ``k`` is at ``k / (N * sample_time)`` Hz.
+    sample_time : float
+        Sample time in s.
+
+    Returns
+    -------
+    numpy.ndarray
+        Sorted unique int64 harmonic indices ``0 < k < N / 2``.
+
+    """
+    f0 = 1.0 / (period_samples * sample_time)
+    nyq = period_samples // 2
+    kind = grid.get("type", "all")
+    f_min = float(grid.get("f_min", f0))
+    f_max = float(grid.get("f_max", (nyq - 1) * f0))
+    k_min = max(1, math.ceil(f_min / f0 - 1e-9))
+    k_max = min(nyq - 1, math.floor(f_max / f0 + 1e-9))
+    if k_max < k_min:
+        return np.zeros(0, dtype=np.int64)
+    k = np.arange(k_min, k_max + 1, dtype=np.int64)
+    if kind == "odd":
+        k = k[k % 2 == 1]
+    elif kind == "log":
+        # n distinct log-spaced bins: at the low end the bins are denser than the log
+        # spacing, so take more log points until n distinct bins are selected.
+        n = min(int(grid.get("n", 400)), k.size)
+        m = n
+        while True:
+            sel = np.unique(np.round(np.geomspace(k_min, k_max, m)).astype(np.int64))
+            if sel.size >= n:
+                break
+            m += max(1, (n - sel.size) // 2)
+        k = sel
+    return k
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One closed-loop experiment of a plan (a resolved, validated plan entry).
+
+    Attributes
+    ----------
+    name, purpose, condition : str
+        Identifier, ``identification`` or ``validation``, operating-condition name.
+    excite : tuple of str
+        Excited channels among :data:`CHANNELS`.
+    signs : tuple of float
+        Sign (or gain) per excited channel; rows of a Hadamard matrix for orthogonal
+        multisines that share the same ``seed``.
+    period_samples, periods, transient_periods, seed, start_sample : int
+        Period length, steady-state periods, discarded transient periods, phase seed,
+        first global sample index.
+    grid, amplitude : dict
+        Frequency-grid and amplitude-spectrum specifications (see module docs).
+    lines : tuple of int
+        Excited harmonic indices of the period.
+
+    """
+
+    name: str
+    purpose: str
+    condition: str
+    excite: tuple[str, ...]
+    signs: tuple[float, ...]
+    period_samples: int
+    grid: dict = field(hash=False, compare=True)
+    amplitude: dict = field(hash=False, compare=True)
+    periods: int
+    transient_periods: int
+    seed: int
+    start_sample: int
+    lines: tuple[int, ...]
+
+    @property
+    def n_samples(self) -> int:
+        """Samples of the experiment, transient periods included."""
+        return (self.transient_periods + self.periods) * self.period_samples
+
+    @property
+    def stop_sample(self) -> int:
+        """One past the last global sample index of the experiment."""
+        return self.start_sample + self.n_samples
+
+    @property
+    def steady_start(self) -> int:
+        """Global index of the first steady-state sample (after the transient periods)."""
+        return self.start_sample + self.transient_periods * self.period_samples
+
+    @property
+    def frequencies(self) -> np.ndarray:
+        """Excited frequencies in Hz."""
+        return np.asarray(self.lines, dtype=float) / (self.period_samples * TS)
+
+    @property
+    def channel_indices(self) -> tuple[int, ...]:
+        """Column index in ``[r2_x, r2_y, r1_x, r1_y]`` of each excited channel."""
+        return tuple(CHANNELS.index(c) for c in self.excite)
+
+    def line_amplitudes(self) -> np.ndarray:
+        """Amplitude of each sinusoid (engineering units of the channel) per line."""
+        f = self.frequencies
+        kind = self.amplitude.get("type", "flat")
+        if kind == "flat":
+            rms = float(self.amplitude["rms"])
+            return np.full(f.size, rms * math.sqrt(2.0 / max(f.size, 1)))
+        pts = np.asarray(self.amplitude["points"], dtype=float)
+        return np.exp(np.interp(np.log(f), np.log(pts[:, 0]), np.log(pts[:, 1])))
+
+    def phases(self, channel: str) -> np.ndarray:
+        """Random phases of ``channel`` per line: ``default_rng([seed, channel index])``."""
+        rng = np.random.default_rng([self.seed, CHANNELS.index(channel)])
+        return rng.uniform(0.0, 2.0 * np.pi, size=len(self.lines))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe dictionary (the resolved form, with start sample and lines)."""
+        return {
+            "name": self.name, "purpose": self.purpose, "condition": self.condition,
+            "excite": list(self.excite), "signs": list(self.signs),
+            "period_samples": self.period_samples, "grid": dict(self.grid),
+            "amplitude": dict(self.amplitude), "periods": self.periods,
+            "transient_periods": self.transient_periods, "seed": self.seed,
+            "start_sample": self.start_sample, "n_samples": self.n_samples,
+            "lines": list(self.lines),
+        }
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A validated experiment plan: experiments back to back on one sample counter."""
+
+    name: str
+    sample_time: float
+    experiments: tuple[Experiment, ...]
+    description: str = ""
+
+    @property
+    def total_samples(self) -> int:
+        """Number of samples of the whole run."""
+        return self.experiments[-1].stop_sample if self.experiments else 0
+
+    @property
+    def conditions(self) -> list[tuple[int, str]]:
+        """Operating-condition schedule ``[(start_sample, condition), ...]``, merged."""
+        out: list[tuple[int, str]] = []
+        for e in self.experiments:
+            if not out or out[-1][1] != e.condition:
+                out.append((e.start_sample, e.condition))
+        return out
+
+    def experiment(self, name: str) -> Experiment:
+        """The experiment called ``name`` (``KeyError`` listing the names otherwise)."""
+        for e in self.experiments:
+            if e.name == name:
+                return e
+        raise KeyError(f"no experiment {name!r} in plan; have {[e.name for e in self.experiments]}")
+
+    def by_purpose(self, purpose: str) -> tuple[Experiment, ...]:
+        """Experiments with the given purpose, in plan order."""
+        return tuple(e for e in self.experiments if e.purpose == purpose)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-safe resolved plan (the ``/experiment/plan`` payload)."""
+        return {
+            "name": self.name, "description": self.description,
+            "sample_time": self.sample_time, "total_samples": self.total_samples,
+            "conditions": [[s, c] for s, c in self.conditions],
+            "experiments": [e.to_dict() for e in self.experiments],
+        }
+
+    def to_json(self) -> str:
+        """Resolved plan as JSON (floats round-trip exactly)."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> Plan:
+        """Rebuild a plan from :meth:`to_json` output (recomputed fields are checked)."""
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise PlanError(f"plan: not valid JSON ({exc})") from exc
+        _require(isinstance(d, dict), "plan", "JSON must be an object")
+        d = dict(d)
+        d.pop("total_samples", None)
+        d.pop("conditions", None)
+        return plan_from_dict(d)
+
+
+def plan_from_dict(d: dict[str, Any], default_name: str = "plan") -> Plan:
+    """Validate a plan mapping (from YAML or JSON) and resolve it.
+
+    Raises
+    ------
+    PlanError
+        Unknown keys, wrong types, out-of-range values, each naming the experiment and
+        the key with the valid range.
+
+    """
+    _check_keys(d, _PLAN_KEYS, "top level")
+    sample_time = _as_float(d.get("sample_time", TS), "sample_time", lo=0.0)
+    _require(abs(sample_time - TS) < 1e-15, "sample_time", f"must be {TS} s (2.5 kHz rig)")
+    default_period = _as_int(d.get("period_samples", 2500), "period_samples", 4, 10**7)
+    raw = d.get("experiments")
+    _require(isinstance(raw, list) and len(raw) > 0, "experiments", "must be a non-empty list")
+    experiments: list[Experiment] = []
+    start = 0
+    names: set[str] = set()
+    for i, e in enumerate(raw):
+        where = f"experiments[{i}]"
+        _check_keys(e, _EXPERIMENT_KEYS, where)
+        name = e.get("name", f"exp{i}")
+        _require(isinstance(name, str) and name != "", f"{where}.name", "must be a non-empty string")
+        _require(name not in names, f"{where}.name", f"duplicate experiment name {name!r}")
+        names.add(name)
+        where = f"experiment {name!r}"
+        purpose = e.get("purpose", "identification")
+        _require(purpose in PURPOSES, f"{where}.purpose", f"must be one of {PURPOSES}, got {purpose!r}")
+        condition = e.get("condition", "nominal")
+        _require(isinstance(condition, str) and condition != "", f"{where}.condition",
+                 "must be a non-empty string")
+        excite = e.get("excite")
+        _require(isinstance(excite, list) and len(excite) > 0, f"{where}.excite",
+                 f"must be a non-empty list of channels from {CHANNELS}")
+        for c in excite:
+            _require(c in CHANNELS, f"{where}.excite", f"unknown channel {c!r}; valid: {CHANNELS}")
+        _require(len(set(excite)) == len(excite), f"{where}.excite", "channels must be distinct")
+        signs = e.get("signs", [1.0] * len(excite))
+        _require(isinstance(signs, list) and len(signs) == len(excite), f"{where}.signs",
+                 f"must be a list with one entry per excited channel ({len(excite)})")
+        signs = tuple(_as_float(s, f"{where}.signs", -1e6, 1e6) for s in signs)
+        period = _as_int(e.get("period_samples", default_period), f"{where}.period_samples", 4, 10**7)
+        _require(period % 2 == 0, f"{where}.period_samples", f"must be even, got {period}")
+        grid = e.get("grid", {"type": "all"})
+        _check_keys(grid, _GRID_KEYS, f"{where}.grid")
+        gtype = grid.get("type", "all")
+        _require(gtype in GRID_TYPES, f"{where}.grid.type", f"must be one of {GRID_TYPES}, got {gtype!r}")
+        nyquist = 0.5 / sample_time
+        for key in ("f_min", "f_max"):
+            if key in grid:
+                _as_float(grid[key], f"{where}.grid.{key}", lo=0.0, hi=nyquist)
+        if "n" in grid:
+            _as_int(grid["n"], f"{where}.grid.n", 1, 10**6)
+        amplitude = e.get("amplitude", {"type": "flat", "rms": 1.0})
+        _check_keys(amplitude, _AMPLITUDE_KEYS, f"{where}.amplitude")
+        atype = amplitude.get("type", "flat")
+        if atype == "flat":
+            _as_float(amplitude.get("rms"), f"{where}.amplitude.rms", lo=0.0)
+        elif atype == "breakpoints":
+            pts = amplitude.get("points")
+            _require(isinstance(pts, list) and len(pts) >= 1, f"{where}.amplitude.points",
+                     "must be a list of [frequency_hz, amplitude] pairs")
+            for p in pts:
+                _require(isinstance(p, list) and len(p) == 2, f"{where}.amplitude.points",
+                         f"entry {p!r} must be [frequency_hz, amplitude]")
+                _as_float(p[0], f"{where}.amplitude.points", lo=1e-12)
+                _as_float(p[1], f"{where}.amplitude.points", lo=1e-300)
+        else:
+            raise PlanError(f"plan: {where}.amplitude.type: must be 'flat' or 'breakpoints', got {atype!r}")
+        periods = _as_int(e.get("periods", 4), f"{where}.periods", 1, 10**5)
+        transient = _as_int(e.get("transient_periods", 1), f"{where}.transient_periods", 0, 10**5)
+        seed = _as_int(e.get("seed", i), f"{where}.seed", 0, 2**63 - 1)
+        lines = grid_lines(grid, period, sample_time)
+        _require(lines.size > 0, f"{where}.grid", f"selects no frequency line for a {period}-sample period")
+        exp = Experiment(
+            name=name, purpose=purpose, condition=condition, excite=tuple(excite), signs=signs,
+            period_samples=period, grid=dict(grid), amplitude=dict(amplitude), periods=periods,
+            transient_periods=transient, seed=seed, start_sample=start,
+            lines=tuple(int(k) for k in lines),
+        )
+        for key, value in (("start_sample", exp.start_sample), ("n_samples", exp.n_samples),
+                           ("lines", list(exp.lines))):
+            if key in e:
+                _require(e[key] == value, f"{where}.{key}",
+                         f"stored value disagrees with the recomputed one ({value!r})")
+        experiments.append(exp)
+        start = exp.stop_sample
+    name = d.get("name", default_name)
+    _require(isinstance(name, str), "name", "must be a string")
+    description = d.get("description", "")
+    _require(isinstance(description, str), "description", "must be a string")
+    return Plan(name=name, sample_time=sample_time, experiments=tuple(experiments),
+                description=description)
+
+
+def load_plan(path: str | Path) -> Plan:
+    """Read and validate a plan YAML (or JSON) file.
+
+    Raises
+    ------
+    FileNotFoundError
+        The file does not exist.
+    PlanError
+        The content is not a valid plan (message names experiment and key).
+
+    """
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"plan file not found: {p}")
+    try:
+        d = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise PlanError(f"plan: {p}: not valid YAML ({exc})") from exc
+    if not isinstance(d, dict):
+        raise PlanError(f"plan: {p}: must be a mapping with an 'experiments' list")
+    return plan_from_dict(d, default_name=p.stem)
+
+
+def multisine_period(lines: np.ndarray, amplitudes: np.ndarray, phases: np.ndarray,
+                     period_samples: int) -> np.ndarray:
+    """One period of ``sum_k a_k cos(2 pi k n / N + phi_k)``, ``n = 0..N-1``.
+
+    Computed with one inverse real FFT, so every line falls exactly on a DFT bin of the
+    period (no leakage in the steady state).
+    """
+    spectrum = np.zeros(period_samples // 2 + 1, dtype=complex)
+    amplitudes = np.asarray(amplitudes, dtype=float)
+    spectrum[np.asarray(lines)] = 0.5 * period_samples * amplitudes * np.exp(1j * np.asarray(phases))
+    return np.fft.irfft(spectrum, n=period_samples)
+
+
+def excitation_signal(experiment: Experiment) -> np.ndarray:
+    """Reference signal of one experiment, shape ``(n_samples, 4)`` ``[r2_x r2_y r1_x r1_y]``.
+
+    Each excited channel is a periodic random-phase multisine on the experiment's lines
+    with the experiment's amplitude spectrum, times its sign; other channels are zero.
+    """
+    e = experiment
+    out = np.zeros((e.n_samples, len(CHANNELS)))
+    amps = e.line_amplitudes()
+    reps = e.transient_periods + e.periods
+    for channel, sign in zip(e.excite, e.signs, strict=True):
+        one = multisine_period(np.asarray(e.lines), amps, e.phases(channel), e.period_samples)
+        out[:, CHANNELS.index(channel)] = sign * np.tile(one, reps)
+    return out
+
+
+def plan_signal(plan: Plan) -> np.ndarray:
+    """Reference signal of the whole run, shape ``(total_samples, 4)``."""
+    return np.concatenate([excitation_signal(e) for e in plan.experiments], axis=0)

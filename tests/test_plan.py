@@ -1,0 +1,137 @@
+"""Experiment plans and multisines: spectra checked with the DFT, errors by message."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from rcrid_nodes.plan import (
+    CHANNELS,
+    Plan,
+    PlanError,
+    excitation_signal,
+    grid_lines,
+    load_plan,
+    plan_from_dict,
+    plan_signal,
+)
+
+
+def _plan(**over):
+    d = {
+        "period_samples": 2500,
+        "experiments": [
+            {"name": "id_x", "excite": ["r1_x"], "grid": {"type": "all", "f_min": 1, "f_max": 1000},
+             "amplitude": {"type": "flat", "rms": 2.0}, "periods": 3, "transient_periods": 1, "seed": 4},
+            {"name": "val", "purpose": "validation", "condition": "x_far", "excite": ["r2_y"],
+             "period_samples": 5000, "grid": {"type": "odd", "f_max": 600},
+             "amplitude": {"type": "breakpoints", "points": [[1, 1e-6], [600, 4e-6]]}, "periods": 2},
+        ],
+    }
+    d.update(over)
+    return plan_from_dict(d)
+
+
+def test_multisine_spectrum_is_exact_on_the_lines():
+    plan = _plan()
+    e = plan.experiment("id_x")
+    r = excitation_signal(e)
+    assert r.shape == (4 * 2500, 4)
+    # only the excited channel is non-zero, and the signal is periodic
+    assert np.all(r[:, [0, 1, 3]] == 0)
+    np.testing.assert_allclose(r[:2500, 2], r[2500:5000, 2], atol=1e-14)
+    X = np.fft.rfft(r[2500:5000, 2]) * 2 / 2500
+    lines = np.asarray(e.lines)
+    assert lines[0] == 1 and lines[-1] == 1000 and lines.size == 1000
+    np.testing.assert_allclose(np.abs(X[lines]), 2.0 * np.sqrt(2 / 1000), rtol=1e-10)
+    off = np.setdiff1d(np.arange(X.size), lines)
+    assert np.max(np.abs(X[off])) < 1e-12
+    # flat rms in engineering units
+    assert np.std(r[:, 2]) == pytest.approx(2.0, rel=1e-9)
+    np.testing.assert_allclose(np.angle(X[lines]), np.angle(np.exp(1j * e.phases("r1_x"))), atol=1e-9)
+
+
+def test_odd_grid_and_breakpoint_amplitudes():
+    e = _plan().experiment("val")
+    f = e.frequencies
+    np.testing.assert_allclose(f[:3], [0.5, 1.5, 2.5])
+    assert f[-1] <= 600 and np.all(np.asarray(e.lines) % 2 == 1)
+    a = e.line_amplitudes()
+    assert a[0] == pytest.approx(1e-6, rel=1e-12)  # below the first breakpoint: held
+    i = int(np.searchsorted(f, 300.5))
+    assert a[i] == pytest.approx(1e-6 * 4 ** (np.log(300.5) / np.log(600)), rel=1e-9)
+    X = np.fft.rfft(excitation_signal(e)[5000:10000, 1]) * 2 / 5000
+    np.testing.assert_allclose(np.abs(X[np.asarray(e.lines)]), a, rtol=1e-9)
+
+
+def test_log_grid_is_sorted_unique_and_bounded():
+    k = grid_lines({"type": "log", "f_min": 1, "f_max": 1000, "n": 300}, 2500)
+    assert np.all(np.diff(k) > 0) and k[0] == 1 and k[-1] == 1000 and 300 <= k.size <= 310
+
+
+def test_schedule_and_global_samples():
+    plan = _plan()
+    assert plan.total_samples == 4 * 2500 + 3 * 5000
+    assert plan.conditions == [(0, "nominal"), (10000, "x_far")]
+    assert plan.experiment("val").start_sample == 10000
+    assert plan_signal(plan).shape == (plan.total_samples, len(CHANNELS))
+
+
+def test_orthogonal_multisines_share_phases_and_are_invertible():
+    common = {"excite": ["r1_x", "r1_y"], "grid": {"type": "all", "f_max": 500}, "seed": 9,
+              "amplitude": {"type": "flat", "rms": 1.0}, "periods": 2}
+    plan = plan_from_dict({"experiments": [dict(common, name="a", signs=[1, 1]),
+                                           dict(common, name="b", signs=[1, -1])]})
+    a, b = plan.experiments
+    ra, rb = excitation_signal(a), excitation_signal(b)
+    Xa = np.fft.rfft(ra[2500:5000, 2:], axis=0)[np.asarray(a.lines)]
+    Xb = np.fft.rfft(rb[2500:5000, 2:], axis=0)[np.asarray(b.lines)]
+    U = np.stack([Xa, Xb], axis=-1)  # (lines, channel, experiment)
+    assert np.min(np.abs(np.linalg.det(U))) > 1e-6 * np.max(np.abs(U)) ** 2
+
+
+def test_json_round_trip_is_exact():
+    plan = _plan()
+    again = Plan.from_json(plan.to_json())
+    assert again == plan
+    np.testing.assert_array_equal(plan_signal(again), plan_signal(plan))
+    d = json.loads(plan.to_json())
+    d["experiments"][0]["lines"][0] = 7
+    with pytest.raises(PlanError, match="lines: stored value disagrees"):
+        Plan.from_json(json.dumps(d))
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"bogus": 1}, r"unknown keys \['bogus'\]"),
+        ({"sample_time": 0.001}, "sample_time: must be 0.0004"),
+        ({"experiments": []}, "experiments: must be a non-empty list"),
+        ({"experiments": [{"name": "e", "excite": ["r3_x"]}]}, "unknown channel 'r3_x'"),
+        ({"experiments": [{"name": "e", "excite": ["r1_x"], "periods": 0}]}, r"periods: must be in \[1"),
+        ({"experiments": [{"name": "e", "excite": ["r1_x"], "periods": "4"}]}, "must be an integer"),
+        ({"experiments": [{"name": "e", "excite": ["r1_x"], "signs": [1, 1]}]}, "one entry per excited"),
+        ({"experiments": [{"name": "e", "excite": ["r1_x"], "grid": {"type": "all", "f_min": 2000}}]},
+         "f_min: must be <= 1250"),
+        ({"experiments": [{"name": "e", "excite": ["r1_x"],
+                           "amplitude": {"type": "flat", "rms": float("nan")}}]}, "rms: must be finite"),
+        ({"experiments": [{"name": "e", "excite": ["r1_x"]}, {"name": "e", "excite": ["r1_y"]}]},
+         "duplicate experiment name"),
+    ],
+)
+def test_bad_plans_are_named(change, match):
+    d = {"experiments": [{"name": "e", "excite": ["r1_x"]}]}
+    d.update(change)
+    with pytest.raises(PlanError, match=match):
+        plan_from_dict(d)
+
+
+def test_load_plan_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="plan file not found"):
+        load_plan(tmp_path / "none.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("experiments: [\n")
+    with pytest.raises(PlanError, match="not valid YAML"):
+        load_plan(bad)
