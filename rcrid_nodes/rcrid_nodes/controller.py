@@ -83,6 +83,7 @@ def cexp(mass: float = 20.0, bandwidth_hz: float = 40.0) -> control.StateSpace:
     >>> C = cexp()
     >>> C.nstates, C.ninputs, C.noutputs
     (8, 2, 2)
+
     """
     if not np.isfinite(mass) or mass <= 0:
         raise ValueError(f"cexp: mass must be positive and finite, got {mass!r}")
@@ -119,6 +120,7 @@ class DiscreteController:
     ----------
     sys : control.StateSpace
         Discrete controller; checked with :func:`validate_controller`.
+
     """
 
     def __init__(self, sys: control.StateSpace) -> None:
@@ -142,6 +144,7 @@ class DiscreteController:
         -------
         numpy.ndarray
             Feedback force ``v[k]`` [N], shape ``(2,)``.
+
         """
         e = np.asarray(e, dtype=float).reshape(-1)
         v = self._C @ self.x + self._D @ e
@@ -167,6 +170,7 @@ def validate_controller(sys: control.StateSpace) -> None:
         ``"not a state-space system"``, ``"not discrete-time"``, ``"dt ... must equal
         TS"``, ``"must be 2x2"``, ``"non-finite"`` (NaN/Inf entries) or ``"not proper"``
         (a transfer function with numerator degree above the denominator's).
+
     """
     if isinstance(sys, control.TransferFunction):
         num_deg = max(len(np.trim_zeros(np.atleast_1d(n), "f")) for row in sys.num for n in row)
@@ -223,6 +227,7 @@ def controller_to_dict(sys: control.StateSpace, name: str = "Cexp") -> dict:
     ------
     ValueError
         If ``sys`` fails :func:`validate_controller`.
+
     """
     validate_controller(sys)
     return {
@@ -253,6 +258,7 @@ def controller_from_dict(d: dict) -> control.StateSpace:
     ValueError
         If a key is missing, matrix sizes are inconsistent, or the controller fails
         :func:`validate_controller`.
+
     """
     if not isinstance(d, dict):
         raise ValueError(f"controller description must be a mapping, got {type(d).__name__}")
@@ -293,6 +299,7 @@ def controller_from_json(s: str) -> control.StateSpace:
     ------
     ValueError
         If the text is not valid JSON or not a valid controller description.
+
     """
     try:
         d = json.loads(s)
@@ -317,6 +324,7 @@ def save_controller(sys: control.StateSpace, path: str | Path, name: str = "Cexp
     ------
     ValueError
         If the suffix is unsupported or the controller is invalid.
+
     """
     path = Path(path)
     suffix = path.suffix.lower()
@@ -355,6 +363,7 @@ def load_controller(path: str | Path) -> control.StateSpace:
     ValueError
         If the file is missing, has an unsupported suffix or holds an invalid controller
         (the message names the file).
+
     """
     path = Path(path)
     suffix = path.suffix.lower()

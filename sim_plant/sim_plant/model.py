@@ -128,6 +128,7 @@ class NoiseConfig:
         channel. Default 0.02 N (amplifier noise, cable forces).
     seed : int
         Seed of the noise streams (non-negative).
+
     """
 
     measurement_std: float = 2e-9
@@ -171,6 +172,7 @@ def continuous_plant(condition: str = "nominal") -> control.StateSpace:
     ------
     ValueError
         If ``condition`` is unknown.
+
     """
     _check_condition(condition)
     par = _CONDITION_PARAMETERS[condition]
@@ -225,6 +227,7 @@ def true_plant(condition: str = "nominal") -> control.StateSpace:
     >>> P = true_plant("nominal")
     >>> P.nstates, P.dt
     (20, 0.0004)
+
     """
     pc = continuous_plant(condition)
     n = pc.nstates
@@ -264,6 +267,7 @@ def true_plant_frf(f_hz: np.ndarray, condition: str = "nominal") -> np.ndarray:
     ------
     ValueError
         If ``condition`` is unknown or a frequency is not in ``(0, fs/2]``.
+
     """
     f = np.atleast_1d(np.asarray(f_hz, dtype=float))
     if np.any(~np.isfinite(f)) or np.any(f <= 0) or np.any(f > 0.5 / SAMPLE_TIME):
@@ -288,6 +292,7 @@ class NoiseSource:
     ----------
     noise : NoiseConfig
         Levels and seed.
+
     """
 
     def __init__(self, noise: NoiseConfig = NoiseConfig()) -> None:
@@ -327,6 +332,7 @@ class NoiseSource:
         ------
         ValueError
             If ``k0`` or ``count`` is negative.
+
         """
         k0, count = int(k0), int(count)
         if k0 < 0 or count < 0:
@@ -379,6 +385,7 @@ class PlantSimulator:
         Current sample index.
     condition : str
         Condition active at sample ``k``.
+
     """
 
     def __init__(
@@ -417,6 +424,7 @@ class PlantSimulator:
         ------
         ValueError
             If ``u`` does not have two finite entries.
+
         """
         u = np.asarray(u, dtype=float).reshape(-1)
         if u.shape != (2,) or not np.all(np.isfinite(u)):
@@ -483,6 +491,7 @@ def simulate_closed_loop(
     ValueError
         If ``r`` has the wrong shape or the controller is not a 2x2 system at
         ``SAMPLE_TIME``.
+
     """
     r = np.asarray(r, dtype=float)
     if r.ndim != 2 or r.shape[1] != 4:

@@ -1,0 +1,84 @@
+"""Topic names, message types and QoS profiles of the experiment rig (docs/design.md).
+
+Every node and the recorder take topic names and QoS from here, so a publisher and its
+subscribers can never disagree on reliability, depth or durability.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+#: Sample streams: reliable, keep-last 5000 (2 s at 2.5 kHz), volatile.  Deep enough that
+#: a subscriber (the recorder) may lag by two seconds without losing a sample; the recorder
+#: checks the sample index of every message, so a loss could never pass silently.
+EXPERIMENT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=5000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+#: Latched descriptions (plan, controller, results): the last message reaches late joiners.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+#: Status / diagnostics: reliable, shallow, volatile.
+STATUS_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+TOPIC_CLOCK = "/clock"
+TOPIC_Y = "/stage/y"
+TOPIC_U = "/stage/u"
+TOPIC_R1 = "/excitation/r1"
+TOPIC_R2 = "/excitation/r2"
+TOPIC_PLAN = "/experiment/plan"
+TOPIC_CEXP = "/controller/cexp"
+TOPIC_STATUS = "/recorder/status"
+
+#: One message per sample on these topics (index k from the stamp).
+SAMPLE_TOPICS: tuple[str, ...] = (TOPIC_Y, TOPIC_U, TOPIC_R1, TOPIC_R2)
+
+#: Every topic the recorder writes: name -> ROS type name.
+RECORDED_TOPICS: dict[str, str] = {
+    TOPIC_Y: "geometry_msgs/msg/PointStamped",
+    TOPIC_U: "geometry_msgs/msg/Vector3Stamped",
+    TOPIC_R1: "geometry_msgs/msg/Vector3Stamped",
+    TOPIC_R2: "geometry_msgs/msg/PointStamped",
+    TOPIC_CLOCK: "rosgraph_msgs/msg/Clock",
+    TOPIC_PLAN: "std_msgs/msg/String",
+    TOPIC_CEXP: "std_msgs/msg/String",
+}
+
+#: QoS each recorded topic is published with (written to the bag's offered_qos_profiles).
+TOPIC_QOS: dict[str, QoSProfile] = {
+    name: (LATCHED_QOS if name in (TOPIC_PLAN, TOPIC_CEXP) else EXPERIMENT_QOS)
+    for name in RECORDED_TOPICS
+}
+
+
+def message_class(type_name: str) -> type:
+    """Python message class of a ROS type name such as ``geometry_msgs/msg/PointStamped``.
+
+    Raises
+    ------
+    ValueError
+        If the name is not ``pkg/msg/Type`` or the package is not importable.
+    """
+    import importlib
+
+    parts = type_name.split("/")
+    if len(parts) != 3 or parts[1] != "msg":
+        raise ValueError(f"message type {type_name!r} is not of the form pkg/msg/Type")
+    try:
+        module = importlib.import_module(f"{parts[0]}.msg")
+        return getattr(module, parts[2])
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"message type {type_name!r} not available: {exc}") from exc

@@ -1,0 +1,213 @@
+"""The true system (sim_plant.model): structure, physics, noise and the two simulators."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import control
+import numpy as np
+import pytest
+import yaml
+
+from rcrid_nodes.controller import DiscreteController, cexp
+from rcrid_nodes.lti import freqresp
+from sim_plant.model import (
+    CONDITIONS,
+    NOISE_BLOCK,
+    SAMPLE_TIME,
+    NoiseConfig,
+    NoiseSource,
+    PlantSimulator,
+    continuous_plant,
+    simulate_closed_loop,
+    true_plant,
+    true_plant_frf,
+)
+
+MASS = (20.0, 22.0)  # the moving masses the mode table documents
+
+
+def _modes(P: control.StateSpace) -> tuple[np.ndarray, np.ndarray]:
+    """Natural frequencies [Hz] and damping of the complex pole pairs (upper half plane)."""
+    z = np.linalg.eigvals(P.A)
+    z = z[(np.abs(z) > 1e-12) & (z.imag > 1e-9)]
+    s = np.log(z) / SAMPLE_TIME
+    wn = np.abs(s)
+    order = np.argsort(wn)
+    return wn[order] / (2 * np.pi), (-s.real / wn)[order]
+
+
+@pytest.mark.parametrize("condition", CONDITIONS)
+def test_structure(condition: str) -> None:
+    P = true_plant(condition)
+    assert P.nstates >= 20
+    assert (P.noutputs, P.ninputs) == (2, 2)
+    assert P.dt == SAMPLE_TIME
+    np.testing.assert_array_equal(P.D, 0.0)
+    # Well scaled: no structurally nonzero entry of B or C is of order 1e-10.
+    for M in (P.B, P.C):
+        nz = np.abs(M[M != 0])
+        assert nz.max() <= 1.0 and nz.min() > 1e-7
+
+
+def test_zoh_matches_independent_discretisation() -> None:
+    # control.c2d (scipy cont2discrete) of the continuous model, then one delay sample.
+    pc = continuous_plant("nominal")
+    pd = control.c2d(pc, SAMPLE_TIME, method="zoh")
+    delay = control.ss(np.zeros((2, 2)), np.eye(2), np.eye(2), np.zeros((2, 2)), SAMPLE_TIME)
+    f = np.logspace(0, np.log10(1200), 300)
+    ref = freqresp(control.series(delay, pd), f)
+    np.testing.assert_allclose(true_plant_frf(f), ref, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(freqresp(true_plant(), f), ref, rtol=1e-9, atol=0)
+
+
+@pytest.mark.parametrize("condition", CONDITIONS)
+def test_rigid_body_and_delay(condition: str) -> None:
+    f = np.array([5.0, 10.0, 20.0])
+    w = 2 * np.pi * f
+    G = true_plant_frf(f, condition)
+    for i in range(2):
+        # |P_ii| ~ 1 / (m w^2) at low frequency (within 10 %)
+        np.testing.assert_allclose(np.abs(G[:, i, i]) * MASS[i] * w**2, 1.0, rtol=0.1)
+        # ZOH (half a sample) + computational delay (one sample) = 1.5 samples of lag
+        lag = -np.angle(-G[:, i, i]) / (w * SAMPLE_TIME)  # -G: remove the -180 deg
+        np.testing.assert_allclose(lag, 1.5, atol=0.05)
+    # slight rigid-body coupling: a few percent, not zero
+    ratio = np.abs(G[1, 0, 1]) / np.abs(G[1, 0, 0])
+    assert 0.005 < ratio < 0.1
+
+
+def test_relative_degree_two_samples() -> None:
+    # u[k] first reaches y at k + 2: h1 = C B = 0 (computational delay), h2 = C A B is the
+    # ZOH of 1/(m s^2) over one sample, Ts^2 / (2 m), plus the flexible modes' share (their
+    # residues add ~20 % of the inverse mass; the higher ones are not small against Ts).
+    P = true_plant()
+    A, B, C = P.A, P.B, P.C
+    assert np.abs(C @ B).max() == 0.0
+    np.testing.assert_allclose(
+        np.diag(C @ A @ B), [SAMPLE_TIME**2 / (2 * m) for m in MASS], rtol=0.3
+    )
+
+
+@pytest.mark.parametrize("condition", CONDITIONS)
+def test_flexible_modes(condition: str) -> None:
+    fn, zeta = _modes(true_plant(condition))
+    near_200 = (fn > 170) & (fn < 240)
+    high = (fn > 500) & (fn < 1200)
+    assert near_200.sum() == 2 and high.sum() >= 3
+    assert np.all(zeta[near_200] < 0.03) and np.all(zeta[near_200] > 0.001)
+    # Both 200 Hz modes visible: the FRF rises well above the rigid-body line,
+    # and they couple the axes (off-diagonal comparable to diagonal at the peaks).
+    f = np.linspace(170, 240, 3000)
+    G = true_plant_frf(f, condition)
+    rb = 1 / (MASS[0] * (2 * np.pi * f) ** 2)
+    sv = np.linalg.svd(G, compute_uv=False)[:, 0]
+    assert (sv / rb).max() > 2.0
+    assert np.abs(G[:, 0, 1]).max() > 0.3 * np.abs(G[:, 0, 0]).max()
+
+
+def test_conditions_differ_by_a_few_percent() -> None:
+    ref, _ = _modes(true_plant("nominal"))
+    for cond in CONDITIONS[1:]:
+        fn, _ = _modes(true_plant(cond))
+        rel = np.abs(fn / ref - 1)
+        assert rel.max() > 0.01, cond
+        assert rel.max() < 0.1, cond
+        G0 = true_plant_frf([190.0], "nominal")
+        G1 = true_plant_frf([190.0], cond)
+        assert np.abs(G1 - G0).max() / np.abs(G0).max() > 0.01
+
+
+def test_shared_state_coordinates() -> None:
+    # Only parameters change: the rigid-body and output structure is the same.
+    P0 = true_plant("nominal")
+    for cond in CONDITIONS[1:]:
+        P1 = true_plant(cond)
+        np.testing.assert_array_equal(P1.C, P0.C)
+        np.testing.assert_array_equal(P1.B, P0.B)
+        np.testing.assert_array_equal(P1.A == 0, P0.A == 0)
+
+
+def test_errors() -> None:
+    with pytest.raises(ValueError, match="unknown operating condition 'moon'"):
+        true_plant("moon")
+    with pytest.raises(ValueError, match="frequencies must lie in"):
+        true_plant_frf([0.0, 10.0])
+    with pytest.raises(ValueError, match="must start at sample 0"):
+        PlantSimulator(((5, "nominal"),))
+    with pytest.raises(ValueError, match="increase strictly"):
+        PlantSimulator(((0, "nominal"), (10, "x_far"), (10, "corner")))
+    with pytest.raises(ValueError, match="measurement_std"):
+        NoiseConfig(measurement_std=-1.0)
+    with pytest.raises(ValueError, match="r must have shape"):
+        simulate_closed_loop(cexp(), np.zeros((10, 3)))
+
+
+def test_noise_random_access() -> None:
+    cfg = NoiseConfig(measurement_std=3e-9, disturbance_std=0.05, seed=7)
+    n = 3 * NOISE_BLOCK + 123
+    whole = NoiseSource(cfg).values(0, n)
+    # The documented contract: block b is default_rng([seed, b]) scaled per column.
+    blk1 = np.random.default_rng([7, 1]).standard_normal((NOISE_BLOCK, 4)) * [3e-9, 3e-9, 0.05, 0.05]
+    np.testing.assert_array_equal(whole[NOISE_BLOCK:2 * NOISE_BLOCK], blk1)
+    # Arbitrary chunking, backwards access and per-sample rows give the same numbers.
+    rng = np.random.default_rng(0)
+    src = NoiseSource(cfg)
+    parts, k = [], 0
+    while k < n:
+        c = int(rng.integers(1, 3000))
+        parts.append(src.values(k, min(c, n - k)))
+        k += c
+    np.testing.assert_array_equal(np.vstack(parts), whole)
+    src = NoiseSource(cfg)
+    for k in (n - 1, 5, 2 * NOISE_BLOCK - 1, 2 * NOISE_BLOCK, 0):
+        np.testing.assert_array_equal(src.row(k), whole[k])
+        np.testing.assert_array_equal(src.values(k, 1)[0], whole[k])
+    # Levels as configured, seeds independent.
+    np.testing.assert_allclose(whole.std(axis=0), [3e-9, 3e-9, 0.05, 0.05], rtol=0.05)
+    other = NoiseSource(NoiseConfig(seed=8)).values(0, 100)
+    assert not np.allclose(other[:, 2:] / 0.02, whole[:100, 2:] / 0.05)
+
+
+def test_simulators_agree_with_switching_schedule() -> None:
+    """Per-sample PlantSimulator + DiscreteController == interconnect + forced_response."""
+    n = 5000
+    rng = np.random.default_rng(3)
+    r = np.zeros((n, 4))
+    r[:, :2] = 1e-6 * rng.standard_normal((n, 2))
+    r[:, 2:] = rng.standard_normal((n, 2))
+    schedule = ((0, "nominal"), (1700, "corner"), (3301, "x_far"))
+    noise = NoiseConfig(measurement_std=5e-9, disturbance_std=0.1, seed=11)
+    C = cexp()
+    ref = simulate_closed_loop(C, r, schedule, noise)
+    sim = PlantSimulator(schedule, noise)
+    ctl = DiscreteController(C)
+    y = np.empty((n, 2))
+    u = np.empty((n, 2))
+    conds = []
+    for k in range(n):
+        assert sim.k == k
+        conds.append(sim.condition)
+        y[k] = sim.output()
+        u[k] = r[k, 2:] + ctl.step(r[k, :2] - y[k])
+        sim.step(u[k])
+    assert conds[1699] == "nominal" and conds[1700] == "corner" and conds[3301] == "x_far"
+    for key, val in (("y", y), ("u", u)):
+        scale = np.abs(ref[key]).max()
+        assert scale > 0
+        np.testing.assert_allclose(val, ref[key], rtol=0, atol=1e-9 * scale)
+    # The switch matters: simulating everything at nominal gives a visibly different y.
+    nominal = simulate_closed_loop(C, r, ((0, "nominal"),), noise)
+    assert np.abs(nominal["y"] - ref["y"]).max() > 1e-4 * np.abs(ref["y"]).max()
+
+
+def test_plant_yaml_documents_defaults(repo_root: Path) -> None:
+    cfg = yaml.safe_load((repo_root / "sim_plant" / "config" / "plant.yaml").read_text())
+    params = cfg["/**"]["ros__parameters"]
+    default = NoiseConfig()
+    assert params["measurement_std"] == default.measurement_std
+    assert params["disturbance_std"] == default.disturbance_std
+    assert params["seed"] == default.seed
+    text = (repo_root / "sim_plant" / "config" / "plant.yaml").read_text()
+    for cond in CONDITIONS:
+        assert cond in text
