@@ -33,7 +33,12 @@ from typing import Any
 import numpy as np
 import yaml
 
-from rcrid_nodes.cdr import XY_STAMPED_SIZE, decode_string, decode_xy_stamped_array
+from rcrid_nodes.cdr import (
+    XY_STAMPED_SIZE,
+    decode_string,
+    decode_xy_stamped_array,
+    decode_xy_stamped_many,
+)
 from rcrid_nodes.errors import (
     BagError,
     BagExistsError,
@@ -49,7 +54,6 @@ from rcrid_nodes.errors import (
     TruncatedBagWarning,
     WrongMessageTypeError,
 )
-from rcrid_nodes.lti import TS_NS
 
 __all__ = [
     "BagWriter",
@@ -266,8 +270,7 @@ class BagWriter:
             profile = qos.get(topic, _default_qos(msgtype))
             if profile not in QOS_PROFILES:
                 raise BagError(
-                    f"{self.bag_dir}: topic {topic}: QoS profile {profile!r} not in "
-                    f"{sorted(QOS_PROFILES)}"
+                    f"{self.bag_dir}: topic {topic}: QoS profile {profile!r} not in {sorted(QOS_PROFILES)}"
                 )
             self._qos[topic] = [copy.deepcopy(QOS_PROFILES[profile])]
             defs[msgtype], self._hash[msgtype] = message_definition(msgtype)
@@ -300,9 +303,7 @@ class BagWriter:
         self._add = self._writer.add_message
         self._closed = False
 
-    def write(
-        self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int | None = None
-    ) -> None:
+    def write(self, topic: str, log_time_ns: int, data: bytes, publish_time_ns: int | None = None) -> None:
         """Append one serialized message.
 
         Parameters
@@ -417,3 +418,700 @@ def _qos_yaml(profiles: list[dict[str, Any]]) -> str:
     # the MCAP channel copy must parse to the same profiles as metadata.yaml: rosbags
     # matches connections on them and silently reads nothing when they differ
     return yaml.safe_dump(profiles, sort_keys=False).strip()
+
+
+# --------------------------------------------------------------------------------------
+# Reading
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class ExperimentRecord:
+    """The recorded signals of one run, as read from a bag (design.md, "Data records").
+
+    Attributes
+    ----------
+    plan : rcrid_nodes.plan.Plan
+        Resolved plan from ``/experiment/plan``.
+    controller : control.StateSpace
+        Controller realization from ``/controller/cexp``.
+    k : numpy.ndarray
+        ``(N,)`` int64 sample index, contiguous ``0 .. N-1`` (checked).
+    y, u, r1, r2 : numpy.ndarray
+        ``(N, 2)`` signals (x then y), read-only.
+    source : str
+        Bag path, for error messages.
+
+    """
+
+    plan: Any
+    controller: Any
+    k: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    r1: np.ndarray
+    r2: np.ndarray
+    source: str
+
+    @property
+    def n_samples(self) -> int:
+        """Number of samples ``N``."""
+        return int(self.k.size)
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+_REC = struct.Struct("<BQ")
+_REC_CH = struct.Struct("<BQH")  # opcode, record length, first u16 of the record (channel id)
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_CHUNK_HDR = struct.Struct("<QQQI")  # start time, end time, uncompressed size, uncompressed crc
+_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
+_OP_DATA_END = 0x0F
+_MSG_DATA = 22  # channel u16, sequence u32, log time u64, publish time u64
+
+
+@dataclass
+class _Channel:
+    topic: str
+    msgtype: str
+    encoding: str
+    metadata: dict[str, str]
+
+
+@dataclass
+class _Scan:
+    """Everything a pass over the data section of one MCAP file found."""
+
+    path: Path
+    channels: dict[int, _Channel]
+    data: dict[int, list[bytes]]
+    complete: bool  # the data section ended with a DataEnd record
+    cut: str  # why the file counts as truncated ("" when complete)
+    n_chunks: int
+    t_min: int | None  # log-time span of the chunks read
+    t_max: int
+
+
+def _str(buf: bytes, pos: int, where: str) -> tuple[str, int]:
+    (n,) = _U32.unpack_from(buf, pos)
+    end = pos + 4 + n
+    if end > len(buf):
+        raise CorruptBagError(f"{where}: string of {n} bytes runs past its record")
+    return bytes(buf[pos + 4 : end]).decode("utf-8"), end
+
+
+def _parse_schema(buf: bytes, start: int, schemas: dict[int, str], where: str) -> None:
+    (sid,) = _U16.unpack_from(buf, start)
+    name, _ = _str(buf, start + 2, where)
+    schemas[sid] = name
+
+
+def _parse_channel(
+    buf: bytes,
+    start: int,
+    schemas: dict[int, str],
+    channels: dict[int, _Channel],
+    data: dict[int, list[bytes]],
+    where: str,
+) -> None:
+    cid, sid = struct.unpack_from("<HH", buf, start)
+    topic, pos = _str(buf, start + 4, where)
+    encoding, pos = _str(buf, pos, where)
+    (mlen,) = _U32.unpack_from(buf, pos)
+    pos += 4
+    meta: dict[str, str] = {}
+    stop = pos + mlen
+    while pos < stop:
+        key, pos = _str(buf, pos, where)
+        meta[key], pos = _str(buf, pos, where)
+    if sid and sid not in schemas:
+        raise CorruptBagError(f"{where}: channel {topic} refers to unknown schema {sid}")
+    channels[cid] = _Channel(topic, schemas.get(sid, ""), encoding, meta)
+    data.setdefault(cid, [])
+
+
+def _chunk_records(buf: bytes, start: int, end: int, where: str) -> bytes:
+    """Decompressed, CRC-checked record bytes of the chunk record at ``buf[start:end]``."""
+    _, _, size, crc = _CHUNK_HDR.unpack_from(buf, start)
+    compression, pos = _str(buf, start + _CHUNK_HDR.size, where)
+    (clen,) = _U64.unpack_from(buf, pos)
+    pos += 8
+    if pos + clen > end:
+        raise CorruptBagError(f"{where}: chunk data of {clen} bytes runs past its record")
+    payload = buf[pos : pos + clen]
+    try:
+        if compression == "zstd":
+            import zstandard
+
+            declared = zstandard.frame_content_size(payload)
+            if declared not in (size, -1):
+                raise CorruptBagError(
+                    f"{where}: zstd frame holds {declared} bytes, the chunk header says {size}"
+                )
+            records = zstandard.ZstdDecompressor().decompress(payload, max_output_size=size)
+        elif compression == "lz4":
+            import lz4.frame
+
+            records = lz4.frame.decompress(payload)
+        elif compression == "":
+            records = bytes(payload)
+        else:
+            raise CorruptBagError(f"{where}: unknown chunk compression {compression!r}")
+    except CorruptBagError:
+        raise
+    except Exception as exc:  # zstd.ZstdError, RuntimeError of lz4
+        raise CorruptBagError(f"{where}: chunk does not decompress ({compression}): {exc}") from None
+    if len(records) != size:
+        raise CorruptBagError(f"{where}: chunk decompresses to {len(records)} bytes, its header says {size}")
+    if crc and zlib.crc32(records) != crc:
+        raise CorruptBagError(f"{where}: chunk fails its CRC check (corrupt bytes)")
+    return records
+
+
+def _walk(buf: bytes, path: Path, state: dict[str, Any]) -> Iterator[tuple[int, int, int, str]]:
+    """Top-level records ``(opcode, start, end, where)`` of the data section.
+
+    Stops at DataEnd (``state["complete"] = True``) or at a cut, described in
+    ``state["cut"]``. A record overrunning a file that still ends with the MCAP magic is
+    corruption, not a cut.
+    """
+    n = len(buf)
+    if buf[:8] != _MAGIC:
+        raise CorruptBagError(f"{path}: not an MCAP file (magic bytes {bytes(buf[:8])!r})")
+    has_end = n >= 16 and buf[-8:] == _MAGIC
+    pos = 8
+    state.update(complete=False, cut="")
+    while True:
+        if pos + 9 > n:
+            state["cut"] = (
+                f"file ends at byte {n} without a summary"
+                if pos == n
+                else f"file ends inside a record header at byte {pos} of {n}"
+            )
+            return
+        op, ln = _REC.unpack_from(buf, pos)
+        start, end = pos + 9, pos + 9 + ln
+        if end > n:
+            if has_end:
+                raise CorruptBagError(
+                    f"{path}: record at byte {pos} (opcode {op:#04x}) claims {ln} bytes, "
+                    f"past the end of the file (corrupt record header)"
+                )
+            state["cut"] = f"file ends inside a record (opcode {op:#04x}) at byte {pos} of {n}"
+            return
+        if op == _OP_DATA_END or op == _OP_FOOTER:
+            state["complete"] = True
+            return
+        yield op, start, end, f"{path}: record at byte {pos}"
+        pos = end
+
+
+def _scan(path: Path) -> _Scan:
+    """One pass over the data section of ``path``: channels and message bytes per channel."""
+    buf = path.read_bytes()
+    schemas: dict[int, str] = {}
+    channels: dict[int, _Channel] = {}
+    data: dict[int, list[bytes]] = {}
+    state: dict[str, Any] = {}
+    n_chunks = 0
+    t_min, t_max = None, 0
+    try:
+        for op, start, end, where in _walk(buf, path, state):
+            if op == _OP_CHUNK:
+                c0, c1 = struct.unpack_from("<QQ", buf, start)
+                t_min = c0 if t_min is None else min(t_min, c0)
+                t_max = max(t_max, c1)
+                where = f"{where} (chunk {n_chunks})"
+                rec = _chunk_records(buf, start, end, where)
+                _scan_records(rec, schemas, channels, data, where)
+                n_chunks += 1
+            elif op in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE):
+                _scan_records(buf[start - 9 : end], schemas, channels, data, where)
+    except (struct.error, UnicodeDecodeError, IndexError) as exc:
+        raise CorruptBagError(f"{path}: malformed record ({exc})") from None
+    return _Scan(path, channels, data, state["complete"], state["cut"], n_chunks, t_min, t_max)
+
+
+def _scan_records(
+    rec: bytes,
+    schemas: dict[int, str],
+    channels: dict[int, _Channel],
+    data: dict[int, list[bytes]],
+    where: str,
+) -> None:
+    """Collect the message bytes of the records in ``rec`` per channel (the hot loop)."""
+    unpack = _REC_CH.unpack_from
+    pos, n = 0, len(rec)
+    while pos < n:
+        op, ln, cid = unpack(rec, pos)
+        start = pos + 9
+        end = start + ln
+        if end > n:
+            raise CorruptBagError(f"{where}: record at offset {pos} overruns the chunk")
+        if op == _OP_MESSAGE:
+            try:
+                data[cid].append(rec[start + _MSG_DATA : end])
+            except KeyError:
+                raise CorruptBagError(
+                    f"{where}: message on channel {cid}, which was never declared"
+                ) from None
+        elif op == _OP_CHANNEL:
+            _parse_channel(rec, start, schemas, channels, data, where)
+        elif op == _OP_SCHEMA:
+            _parse_schema(rec, start, schemas, where)
+        pos = end
+
+
+def _resolve(path: str | os.PathLike[str]) -> tuple[Path, list[Path], dict[str, Any] | None]:
+    """Bag label, its MCAP files and its parsed metadata.yaml (None when absent)."""
+    p = Path(path)
+    if not p.exists():
+        raise BagError(f"{p}: no such bag directory or file")
+    bag_dir = p if p.is_dir() else p.parent
+    meta_path = bag_dir / METADATA_FILE
+    meta = None
+    if meta_path.is_file():
+        try:
+            doc = yaml.safe_load(meta_path.read_text(encoding="utf-8"))
+            meta = doc["rosbag2_bagfile_information"]
+            files = [str(f) for f in meta["relative_file_paths"]]
+        except (yaml.YAMLError, KeyError, TypeError, UnicodeDecodeError) as exc:
+            raise BagError(f"{meta_path}: not a rosbag2 metadata file ({exc})") from None
+        if meta.get("storage_identifier", "mcap") != "mcap":
+            raise BagError(f"{meta_path}: storage {meta.get('storage_identifier')!r} is not mcap")
+    if p.is_file():
+        if meta is not None and p.name not in files:
+            meta = None  # the metadata describes other files
+        return p, [p], meta
+    if meta is None:
+        mcaps = sorted(p.glob("*.mcap"))
+        if not mcaps:
+            raise BagError(f"{p}: no metadata.yaml and no .mcap file; not a bag directory")
+        warnings.warn(
+            f"{p}: no {METADATA_FILE} (recording not finalised?); reading "
+            f"{', '.join(m.name for m in mcaps)} directly. To fix, re-index the bag with "
+            f"`ros2 bag reindex {p} -s mcap`.",
+            MissingMetadataWarning,
+            stacklevel=3,
+        )
+        return p, mcaps, None
+    paths = [bag_dir / f for f in files]
+    missing = [str(f) for f in paths if not f.is_file()]
+    if missing:
+        raise BagError(f"{p}: files listed in {METADATA_FILE} are missing: {missing}")
+    return p, paths, meta
+
+
+def _metadata_counts(meta: dict[str, Any]) -> dict[str, tuple[str, int]]:
+    out = {}
+    try:
+        for t in meta.get("topics_with_message_count") or []:
+            tm = t["topic_metadata"]
+            out[tm["name"]] = (tm["type"], int(t["message_count"]))
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise BagError(f"{METADATA_FILE}: malformed topics_with_message_count ({exc!r})") from None
+    return out
+
+
+def _by_topic(label: Path, scans: list[_Scan]) -> dict[str, tuple[str, list[bytes]]]:
+    """Merge the channels of all files per topic (checking one type per topic)."""
+    out: dict[str, tuple[str, list[bytes]]] = {}
+    for s in scans:
+        for cid, ch in s.channels.items():
+            if ch.encoding != "cdr":
+                raise WrongMessageTypeError(
+                    f"{label}: topic {ch.topic}: message encoding {ch.encoding!r}, expected cdr"
+                )
+            if ch.topic in out:
+                msgtype, lst = out[ch.topic]
+                if msgtype != ch.msgtype:
+                    raise WrongMessageTypeError(
+                        f"{label}: topic {ch.topic} carries two types, {msgtype} and {ch.msgtype}"
+                    )
+                lst.extend(s.data[cid])
+            else:
+                out[ch.topic] = (ch.msgtype, list(s.data[cid]))
+    return out
+
+
+def _read_topics(
+    path: str | os.PathLike[str], allow_truncated: bool
+) -> tuple[Path, dict[str, tuple[str, list[bytes]]], str]:
+    """Message bytes per topic of a bag, with the truncation / metadata checks done.
+
+    Returns the bag label, ``{topic: (type, [bytes, ...])}`` and the truncation
+    description ("" for a complete bag).
+    """
+    label, files, meta = _resolve(path)
+    scans = [_scan(f) for f in files]
+    topics = _by_topic(label, scans)
+    cut = next((f"{s.path.name}: {s.cut}" for s in scans if not s.complete), "")
+    if cut:
+        recovered = sum(len(v[1]) for v in topics.values())
+        counts = ", ".join(f"{t} {len(v[1])}" for t, v in sorted(topics.items()))
+        text = (
+            f"{label}: truncated bag ({cut}); {recovered} complete messages in "
+            f"{sum(s.n_chunks for s in scans)} chunks were recovered ({counts or 'none'})"
+        )
+        if not allow_truncated:
+            raise TruncatedBagError(
+                f"{text}. To use them: read_bag({str(label)!r}, allow_truncated=True)", recovered
+            )
+        warnings.warn(text, TruncatedBagWarning, stacklevel=3)
+    elif meta is not None:
+        want = _metadata_counts(meta)
+        have = {t: (v[0], len(v[1])) for t, v in topics.items()}
+        if want != have:
+            diff = sorted(
+                f"{t}: metadata {want.get(t)} vs mcap {have.get(t)}"
+                for t in set(want) | set(have)
+                if want.get(t) != have.get(t)
+            )
+            raise MetadataMismatchError(
+                f"{label}: {METADATA_FILE} disagrees with the MCAP data: {'; '.join(diff)}"
+            )
+    return label, topics, cut
+
+
+def _require(
+    label: Path, topics: dict[str, tuple[str, list[bytes]]], topic: str, msgtype: str
+) -> list[bytes]:
+    if topic not in topics:
+        have = ", ".join(f"{t} ({v[0]})" for t, v in sorted(topics.items())) or "no topics"
+        raise MissingTopicError(f"{label}: topic {topic} ({msgtype}) missing; the bag has {have}")
+    have_type, msgs = topics[topic]
+    if have_type != msgtype:
+        raise WrongMessageTypeError(f"{label}: topic {topic} has type {have_type}, expected {msgtype}")
+    return msgs
+
+
+def _latched_text(label: Path, topics: dict[str, tuple[str, list[bytes]]], topic: str) -> str:
+    msgs = _require(label, topics, topic, STRING)
+    if not msgs:
+        raise MissingTopicError(f"{label}: topic {topic} has no message")
+    try:
+        return decode_string(msgs[-1])
+    except CdrError as exc:
+        raise BagError(f"{label}: topic {topic}: {exc}") from None
+
+
+def _check_index(label: Path, topic: str, k: np.ndarray) -> None:
+    """Raise on the first sample index that breaks ``k == 0, 1, 2, ...``."""
+    if k.size == 0:
+        return
+    if k[0] != 0:
+        raise SampleIndexError(f"{label}: topic {topic}: first sample index is {k[0]}, expected 0")
+    bad = np.flatnonzero(np.diff(k) != 1)
+    if bad.size:
+        i = int(bad[0])
+        a, b = int(k[i]), int(k[i + 1])
+        later = np.flatnonzero(k[i + 1 :] == a + 1)
+        if b <= a:
+            what = (
+                f"duplicate of sample index {a} at message {i + 1}"
+                if b == a
+                else f"sample index {b} out of order after {a} at message {i + 1}"
+            )
+        elif later.size:
+            what = (
+                f"sample index {a + 1} out of order: expected at message {i + 1}, "
+                f"found at message {i + 1 + int(later[0])} (after {b})"
+            )
+        else:
+            missing = f"{a + 1}" if b == a + 2 else f"{a + 1}..{b - 1}"
+            what = f"gap: sample index {missing} missing (after message {i}, index {a})"
+        raise SampleIndexError(f"{label}: topic {topic}: {what}")
+
+
+def _decode_samples(label: Path, topic: str, msgs: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
+    n = len(msgs)
+    joined = b"".join(msgs)
+    try:
+        if len(joined) == n * XY_STAMPED_SIZE and (not n or set(map(len, msgs)) == {XY_STAMPED_SIZE}):
+            k, xy = decode_xy_stamped_array(joined, n)
+        else:  # odd sizes: the per-message decoder names the bad one
+            k, xy = decode_xy_stamped_many(msgs)
+    except CdrError as exc:
+        raise BagError(f"{label}: topic {topic}: {exc}") from None
+    _check_index(label, topic, k)
+    finite = np.isfinite(xy).all(axis=1)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite)[0])
+        raise NonFiniteSampleError(
+            f"{label}: topic {topic}: non-finite value {xy[i].tolist()} at sample index {k[i]}"
+        )
+    return k, xy
+
+
+def read_bag(path: str | os.PathLike[str], allow_truncated: bool = False) -> ExperimentRecord:
+    """Read an experiment bag into an :class:`ExperimentRecord`, checking the contract.
+
+    Parameters
+    ----------
+    path : str or Path
+        Bag directory, or its ``.mcap`` file.
+    allow_truncated : bool
+        Read a truncated bag (cut mid-chunk, SIGKILLed recorder, run stopped early) up to
+        its last complete chunk and the last sample present on every topic, with a
+        :class:`~rcrid_nodes.errors.TruncatedBagWarning`, instead of raising.
+
+    Returns
+    -------
+    ExperimentRecord
+        Plan, controller and the ``(N, 2)`` signals, ``k = 0 .. N-1``.
+
+    Raises
+    ------
+    TruncatedBagError
+        The file ends before its summary (says how many messages were recovered).
+    CorruptBagError
+        A chunk fails its CRC, does not decompress, or a record is malformed.
+    MetadataMismatchError
+        ``metadata.yaml`` counts or types disagree with the MCAP file.
+    MissingTopicError, WrongMessageTypeError
+        A required topic is absent or has another type.
+    NonFiniteSampleError, SampleIndexError, IndexRangeMismatchError
+        NaN / Inf values; gap, duplicate or reordering of the sample index; topics
+        covering different sample ranges, or fewer samples than the plan.
+    BagError
+        Any other violation (bad plan / controller JSON, malformed message).
+
+    Warns
+    -----
+    MissingMetadataWarning
+        The bag directory has no ``metadata.yaml``; its ``.mcap`` files are read anyway.
+
+    Notes
+    -----
+    Message bytes are collected per channel straight from the decompressed chunks and each
+    sample topic is decoded by one structured-dtype ``numpy.frombuffer`` pass.
+
+    """
+    from rcrid_nodes.controller import controller_from_json
+    from rcrid_nodes.plan import Plan
+
+    label, topics, cut = _read_topics(path, allow_truncated)
+    signals: dict[str, np.ndarray] = {}
+    sizes: dict[str, int] = {}
+    for topic, (msgtype, field) in SAMPLE_TOPICS.items():
+        k, xy = _decode_samples(label, topic, _require(label, topics, topic, msgtype))
+        signals[field] = xy
+        sizes[topic] = k.size
+    try:
+        plan = Plan.from_json(_latched_text(label, topics, PLAN_TOPIC))
+    except ValueError as exc:
+        if isinstance(exc, BagError):
+            raise
+        raise BagError(f"{label}: topic {PLAN_TOPIC}: {exc}") from None
+    try:
+        controller = controller_from_json(_latched_text(label, topics, CONTROLLER_TOPIC))
+    except ValueError as exc:
+        if isinstance(exc, BagError):
+            raise
+        raise BagError(f"{label}: topic {CONTROLLER_TOPIC}: {exc}") from None
+
+    n = min(sizes.values())
+    ranges = ", ".join(f"{t} 0..{s - 1}" for t, s in sizes.items())
+    total = int(getattr(plan, "total_samples", n))
+    if not cut and (max(sizes.values()) != n):
+        raise IndexRangeMismatchError(f"{label}: sample topics cover different index ranges: {ranges}")
+    if n < total or max(sizes.values()) > total:
+        text = f"{label}: the plan has {total} samples, the bag holds {ranges}"
+        if not allow_truncated or max(sizes.values()) > total:
+            raise IndexRangeMismatchError(
+                f"{text}. To use the samples present: read_bag({str(label)!r}, allow_truncated=True)"
+            )
+        warnings.warn(text, TruncatedBagWarning, stacklevel=2)
+    k = np.arange(n, dtype=np.int64)
+    for arr in (k, *signals.values()):
+        arr.flags.writeable = False
+    return ExperimentRecord(
+        plan=plan,
+        controller=controller,
+        k=k,
+        y=signals["y"][:n],
+        u=signals["u"][:n],
+        r1=signals["r1"][:n],
+        r2=signals["r2"][:n],
+        source=str(label),
+    )
+
+
+def bag_info(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Topics, types, message counts and time span of a bag.
+
+    Parameters
+    ----------
+    path : str or Path
+        Bag directory or ``.mcap`` file.
+
+    Returns
+    -------
+    dict
+        ``{"path", "files", "complete", "source", "topics": {topic: {"type", "count"}},
+        "message_count", "start_ns", "end_ns", "duration_ns", "metadata_counts"}``. Counts
+        come from the MCAP summary (``source == "summary"``) when the file has one, else
+        from a scan of the chunks (``"scan"``); ``metadata_counts`` are the per-topic counts
+        of ``metadata.yaml`` (None when there is none), for comparison.
+
+    Raises
+    ------
+    BagError
+        If the path is not a bag, or a named subclass for corrupt files.
+
+    """
+    from mcap.reader import make_reader
+
+    label, files, meta = _resolve(path)
+    topics: dict[str, dict[str, Any]] = {}
+    start, end, complete, source = None, None, True, "summary"
+    for f in files:
+        summary = None
+        if f.read_bytes()[-8:] == _MAGIC:
+            try:
+                with f.open("rb") as fh:
+                    summary = make_reader(fh).get_summary()
+            except Exception as exc:  # mcap raises assorted errors on bad files
+                raise CorruptBagError(f"{f}: unreadable MCAP summary ({exc})") from None
+        if summary is not None and summary.statistics is not None:
+            st = summary.statistics
+            for cid, ch in summary.channels.items():
+                sch = summary.schemas.get(ch.schema_id)
+                entry = topics.setdefault(ch.topic, {"type": sch.name if sch else "", "count": 0})
+                entry["count"] += int(st.channel_message_counts.get(cid, 0))
+            if st.message_count:
+                start = min(start, st.message_start_time) if start is not None else (st.message_start_time)
+                end = max(end or 0, st.message_end_time)
+            continue
+        source = "scan"
+        scan = _scan(f)
+        complete &= scan.complete
+        for cid, ch in scan.channels.items():
+            entry = topics.setdefault(ch.topic, {"type": ch.msgtype, "count": 0})
+            entry["count"] += len(scan.data[cid])
+        if scan.t_min is not None:
+            start = min(start, scan.t_min) if start is not None else scan.t_min
+            end = max(end or 0, scan.t_max)
+    total = sum(t["count"] for t in topics.values())
+    return {
+        "path": str(label),
+        "files": [str(f) for f in files],
+        "complete": complete,
+        "source": source,
+        "topics": topics,
+        "message_count": total,
+        "start_ns": start,
+        "end_ns": end,
+        "duration_ns": (end - start) if start is not None else 0,
+        "metadata_counts": (
+            {t: c for t, (_, c) in _metadata_counts(meta).items()} if meta is not None else None
+        ),
+    }
+
+
+def iter_raw_messages(
+    path: str | os.PathLike[str],
+    topics: list[str] | None = None,
+    allow_truncated: bool = False,
+) -> Iterator[tuple[str, int, bytes]]:
+    """Serialized messages of a bag in log-time order, for replay.
+
+    Parameters
+    ----------
+    path : str or Path
+        Bag directory or ``.mcap`` file.
+    topics : list of str, optional
+        Only these topics (default: all).
+    allow_truncated : bool
+        For a truncated bag, end after the last complete chunk with a
+        :class:`~rcrid_nodes.errors.TruncatedBagWarning` instead of raising
+        :class:`~rcrid_nodes.errors.TruncatedBagError` there.
+
+    Yields
+    ------
+    topic : str
+        Topic name.
+    log_time_ns : int
+        Log time in nanoseconds.
+    data : bytes
+        The CDR message as recorded.
+
+    Raises
+    ------
+    BagError
+        As :func:`read_bag` for unreadable, corrupt or truncated files.
+
+    Notes
+    -----
+    Messages are sorted by log time within each chunk (stable, so equal times keep their
+    recorded order); chunks whose time ranges overlap (not written by :class:`BagWriter`)
+    are merged by reading the whole file first.
+
+    """
+    label, files, _ = _resolve(path)
+    wanted = None if topics is None else set(topics)
+    for f in files:
+        yield from _iter_file(label, f, wanted, allow_truncated)
+
+
+def _iter_file(
+    label: Path, path: Path, wanted: set[str] | None, allow_truncated: bool
+) -> Iterator[tuple[str, int, bytes]]:
+    buf = path.read_bytes()
+    state: dict[str, Any] = {}
+    schemas: dict[int, str] = {}
+    channels: dict[int, _Channel] = {}
+    data: dict[int, list[bytes]] = {}
+    try:
+        records = list(_walk(buf, path, state))
+        spans = [struct.unpack_from("<QQ", buf, start) for op, start, _, _ in records if op == _OP_CHUNK]
+        overlapping = any(b[0] < a[1] for a, b in zip(spans, spans[1:], strict=False))
+        pending: list[tuple[int, int, str, bytes]] = []
+        seq = 0
+        n_out = 0
+        for op, start, end, where in records:
+            if op == _OP_CHUNK:
+                rec = _chunk_records(buf, start, end, where)
+            elif op in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE):
+                rec = buf[start - 9 : end]
+            else:
+                continue
+            msgs: list[tuple[int, int, str, bytes]] = []
+            pos, n = 0, len(rec)
+            while pos < n:
+                op2, ln = _REC.unpack_from(rec, pos)
+                s, e = pos + 9, pos + 9 + ln
+                if e > n:
+                    raise CorruptBagError(f"{where}: record at offset {pos} overruns the chunk")
+                if op2 == _OP_MESSAGE:
+                    cid, _, log_time = struct.unpack_from("<HIQ", rec, s)
+                    ch = channels.get(cid)
+                    if ch is None:
+                        raise CorruptBagError(f"{where}: message on channel {cid}, which was never declared")
+                    if wanted is None or ch.topic in wanted:
+                        msgs.append((log_time, seq, ch.topic, rec[s + _MSG_DATA : e]))
+                        seq += 1
+                elif op2 == _OP_CHANNEL:
+                    _parse_channel(rec, s, schemas, channels, data, where)
+                elif op2 == _OP_SCHEMA:
+                    _parse_schema(rec, s, schemas, where)
+                pos = e
+            if overlapping:
+                pending.extend(msgs)
+                continue
+            msgs.sort()
+            for log_time, _, topic, payload in msgs:
+                yield topic, log_time, payload
+            n_out += len(msgs)
+        pending.sort()
+        for log_time, _, topic, payload in pending:
+            yield topic, log_time, payload
+        n_out += len(pending)
+    except (struct.error, UnicodeDecodeError, IndexError) as exc:
+        raise CorruptBagError(f"{path}: malformed record ({exc})") from None
+    if not state["complete"]:
+        text = f"{label}: truncated bag ({path.name}: {state['cut']}); {n_out} messages replayed"
+        if not allow_truncated:
+            raise TruncatedBagError(f"{text}. To replay them anyway pass allow_truncated=True", n_out)
+        warnings.warn(text, TruncatedBagWarning, stacklevel=3)

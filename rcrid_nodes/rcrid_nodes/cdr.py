@@ -133,17 +133,13 @@ def _stamp_to_k(sec: int, nanosec: int, where: str) -> int:
         raise CdrError(f"{where}: invalid stamp sec={sec} nanosec={nanosec}")
     k, rem = divmod(sec * _NS_PER_S + nanosec, TS_NS)
     if rem:
-        raise CdrError(
-            f"{where}: stamp {sec}.{nanosec:09d} s is not a multiple of Ts = {TS_NS} ns"
-        )
+        raise CdrError(f"{where}: stamp {sec}.{nanosec:09d} s is not a multiple of Ts = {TS_NS} ns")
     return k
 
 
 def _check_header(buf: bytes, where: str) -> None:
     if buf[:2] != b"\x00\x01":
-        raise CdrError(
-            f"{where}: encapsulation {bytes(buf[:4]).hex()} is not little-endian CDR (0001....)"
-        )
+        raise CdrError(f"{where}: encapsulation {bytes(buf[:4]).hex()} is not little-endian CDR (0001....)")
 
 
 def decode_clock(buf: bytes) -> int:
@@ -196,8 +192,7 @@ def decode_xy_stamped(buf: bytes) -> tuple[int, float, float]:
     """
     if len(buf) != XY_STAMPED_SIZE:
         raise CdrError(
-            f"stamped sample: expected {XY_STAMPED_SIZE} bytes (frame_id {FRAME_ID!r}), "
-            f"got {len(buf)}"
+            f"stamped sample: expected {XY_STAMPED_SIZE} bytes (frame_id {FRAME_ID!r}), got {len(buf)}"
         )
     encap, sec, nanosec, flen, frame, x, y, _ = _XY.unpack(buf)
     if encap[:2] != b"\x00\x01":

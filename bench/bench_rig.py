@@ -1,0 +1,198 @@
+"""Lockstep rig benchmark: full-rig RTF beside the bare two-process ping-pong ceiling.
+
+Rows (all measured in this run, same transport, same raw WaitSet loop as the nodes):
+
+- ``pingpong``: two processes, serialized PointStamped ping -> pong -> ping, nothing else on
+  the graph: the ceiling of a lockstep loop in rclpy on this machine;
+- ``pingpong+recorder``: the same with a recorder process subscribed to both topics;
+- ``rig``: plant, controller, excitation and recorder as separate processes, free running,
+  ``rcrid_nodes.experiment.run_experiment`` on a 10000-sample plan;
+- ``bagwriter``: BagWriter.write of pre-serialized messages in one process (no DDS);
+- ``recorder in rig``: messages the recorder wrote per second during the rig run.
+
+Usage: ``python -m bench rig`` (or ``python -m bench.bench_rig``).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+# `python -m bench` puts the repository root first on sys.path, where the ament package
+# directory rcrid_nodes/ (no __init__.py) shadows the installed package as a namespace
+# package and importlib.resources then looks for the DDS profile in the wrong place.
+_ROOT = str(Path(__file__).resolve().parents[1])
+sys.path[:] = [p for p in sys.path if p not in ("", ".", _ROOT)]
+if "rcrid_nodes" in sys.modules and getattr(sys.modules["rcrid_nodes"], "__file__", None) is None:
+    del sys.modules["rcrid_nodes"]
+
+from rcrid_nodes.lti import FS  # noqa: E402
+
+ROUND_TRIPS = 6000
+TARGET_RTF = 1.3
+
+BENCH_PLAN = {
+    "name": "bench",
+    "sample_time": 0.0004,
+    "period_samples": 2500,
+    "experiments": [{
+        "name": "id_r1x", "purpose": "identification", "condition": "nominal",
+        "excite": ["r1_x"], "signs": [1], "grid": {"type": "all", "f_min": 1.0, "f_max": 1000.0},
+        "amplitude": {"type": "flat", "rms": 2.0}, "periods": 3, "transient_periods": 1,
+        "seed": 1,
+    }],
+}
+
+
+def _role(role: str, n: int, out: str = "") -> None:
+    """One process of the ping-pong (run as ``python -m bench.bench_rig ROLE N [DIR]``)."""
+    import rclpy
+    from geometry_msgs.msg import PointStamped
+    from rclpy.duration import Duration
+    from rclpy.node import Node
+
+    from rcrid_nodes.cdr import decode_xy_stamped, encode_xy_stamped
+    from rcrid_nodes.qos import EXPERIMENT_QOS
+    from rcrid_nodes.rawio import RawLoop
+
+    rclpy.init()
+    node = Node(f"bench_{role}")
+    loop = RawLoop(node)
+    state = {"k": -1, "count": 0}
+    if role == "rec":
+        from rcrid_nodes.bag import BagWriter
+
+        writer = BagWriter(Path(out), {"/bench/ping": "geometry_msgs/msg/PointStamped",
+                                       "/bench/pong": "geometry_msgs/msg/PointStamped"})
+
+        def record(topic: str):  # noqa: ANN202
+            def on_msg(raw: bytes) -> None:
+                writer.write(topic, state["count"], raw)
+                state["count"] += 1
+            return on_msg
+
+        for topic in ("/bench/ping", "/bench/pong"):
+            loop.subscribe(PointStamped, topic, EXPERIMENT_QOS, record(topic))
+        while state["count"] < 2 * n:
+            loop.spin_once(0.1)
+        writer.close()
+        return
+    mine, other = ("/bench/ping", "/bench/pong") if role == "ping" else ("/bench/pong",
+                                                                        "/bench/ping")
+    pub = node.create_publisher(PointStamped, mine, EXPERIMENT_QOS)
+
+    def on_other(raw: bytes) -> None:
+        k = decode_xy_stamped(raw)[0]
+        state["k"] = k
+        if role == "pong":
+            pub.publish(encode_xy_stamped(k, 0.0, 0.0))
+
+    sub = loop.subscribe(PointStamped, other, EXPERIMENT_QOS, on_other)
+    want = int(os.environ.get("BENCH_SUBSCRIBERS", "1"))
+    while pub.get_subscription_count() < want or sub.get_publisher_count() < 1:
+        loop.spin_once(0.02)
+    if role == "pong":
+        while state["k"] < n - 1:
+            loop.spin_once(0.1)
+        pub.wait_for_all_acked(Duration(seconds=5))
+        return
+    time.sleep(0.5)  # let the peer finish its own matching
+    t0 = time.perf_counter()
+    for k in range(n):
+        pub.publish(encode_xy_stamped(k, 0.0, 0.0))
+        while state["k"] < k:
+            loop.spin_once(1.0)
+    dt = time.perf_counter() - t0
+    pub.wait_for_all_acked(Duration(seconds=5))
+    print(f"RATE {n / dt}", flush=True)
+
+
+def pingpong(with_recorder: bool, domain_id: int) -> float:
+    """Round trips per second of the two-process ping-pong (optionally with a recorder)."""
+    from rcrid_nodes.ros_env import ros_environment
+
+    env = ros_environment(domain_id)
+    env["BENCH_SUBSCRIBERS"] = "2" if with_recorder else "1"
+    cmd = [sys.executable, "-m", "bench.bench_rig"]
+    cwd = Path(__file__).resolve().parents[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        procs = []
+        if with_recorder:
+            procs.append(subprocess.Popen([*cmd, "rec", str(ROUND_TRIPS), f"{tmp}/pp"], env=env,
+                                          cwd=cwd))
+        procs.append(subprocess.Popen([*cmd, "pong", str(ROUND_TRIPS)], env=env, cwd=cwd))
+        ping = subprocess.run([*cmd, "ping", str(ROUND_TRIPS)], env=env, cwd=cwd,
+                              capture_output=True, text=True, timeout=120)
+        for p in procs:
+            p.wait(30)
+    rate = [ln for ln in ping.stdout.splitlines() if ln.startswith("RATE ")]
+    if not rate:
+        raise RuntimeError(f"ping-pong failed: {ping.stderr[-800:]}")
+    return float(rate[0].split()[1])
+
+
+def bagwriter_rate(n: int = 100_000) -> float:
+    """Messages per second of BagWriter.write with pre-serialized 52-byte messages."""
+    from rcrid_nodes.bag import BagWriter
+    from rcrid_nodes.cdr import encode_xy_stamped
+
+    msgs = [encode_xy_stamped(k, 1.0, 2.0) for k in range(n)]
+    with tempfile.TemporaryDirectory() as tmp:
+        w = BagWriter(Path(tmp) / "b", {"/stage/y": "geometry_msgs/msg/PointStamped"})
+        t0 = time.perf_counter()
+        for k, m in enumerate(msgs):
+            w.write("/stage/y", k * 400_000, m)
+        w.close()
+        return n / (time.perf_counter() - t0)
+
+
+def rig(domain_id: int) -> tuple[float, float, int]:
+    """(RTF, recorder messages/s, samples) of the full rig on the bench plan."""
+    from rcrid_nodes.experiment import run_experiment
+
+    with tempfile.TemporaryDirectory() as tmp:
+        plan = Path(tmp) / "bench_plan.yaml"
+        plan.write_text(yaml.safe_dump(BENCH_PLAN))
+        run = run_experiment(plan, Path(tmp) / "bags" / "bench", domain_id=domain_id)
+        if not run.ok:
+            raise RuntimeError(run.error)
+        written = sum(v["count"] for v in run.final_status["topics"].values())
+        return run.rtf, written / run.wall_time, run.samples_done
+
+
+def main() -> None:
+    """Print the benchmark table."""
+    domain = 90 + os.getpid() % 10
+    bare = pingpong(False, domain)
+    with_rec = pingpong(True, domain)
+    rtf, rec_rate, n = rig(domain)
+    writer = bagwriter_rate()
+    rows = [
+        ("pingpong (2 processes, raw + WaitSet)", f"{bare:8.0f} /s", f"RTF ceiling {bare / FS:.2f}"),
+        ("pingpong + recorder process", f"{with_rec:8.0f} /s", f"RTF ceiling {with_rec / FS:.2f}"),
+        (f"rig, 4 processes, {n} samples", f"{rtf * FS:8.0f} /s", f"RTF {rtf:.2f}"),
+        ("recorder in rig (7 topics)", f"{rec_rate:8.0f} msg/s", ""),
+        ("BagWriter.write, no DDS", f"{writer:8.0f} msg/s", ""),
+    ]
+    print(f"{'measurement':42s} {'rate':>14s}  note")
+    for name, rate, note in rows:
+        print(f"{name:42s} {rate:>14s}  {note}")
+    print(f"rig / bare ping-pong: {rtf * FS / bare:.2f}; target RTF >= {TARGET_RTF}: "
+          f"{'met' if rtf >= TARGET_RTF else 'NOT met'}")
+    if rtf < TARGET_RTF:
+        print("limit: the lockstep loop runs at the speed of one rclpy round trip per sample "
+              "(plant -> controller -> plant), and the excitation and recorder processes share "
+              f"the {os.cpu_count()} cores with it (each sample is 5 DDS messages to record).")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) >= 3:
+        _role(sys.argv[1], int(sys.argv[2]), *sys.argv[3:])
+    else:
+        main()

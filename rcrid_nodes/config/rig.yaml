@@ -1,0 +1,29 @@
+# rcrid rig: parameters of the four node processes (ROS 2 params-file format).
+# `rcrid experiment --params FILE` passes this file to every node; each node refuses
+# unknown parameters and checks types and ranges (`ros2 param describe` shows them).
+# The runner overrides plan_file, output_dir, bag_name and the stall timeouts.
+plant_node:
+  ros__parameters:
+    measurement_std: 2.0e-9     # white measurement noise on y [m]
+    disturbance_std: 0.02       # white input force disturbance [N]
+    seed: 0                     # noise seed
+    min_subscribers: 3          # controller, excitation, recorder on /stage/y
+    stall_timeout: 10.0         # [s] max wait for u[k]
+    start_timeout: 60.0         # [s] max wait for plan and subscribers
+controller_node:
+  ros__parameters:
+    controller_file: ""         # empty: Cexp (rcrid_nodes.controller.cexp())
+    min_subscribers: 2          # plant, recorder on /stage/u
+    stall_timeout: 10.0
+excitation_node:
+  ros__parameters:
+    plan_file: ""               # empty: config/default_plan.yaml
+    lead: 50                    # samples r runs ahead of y
+    min_subscribers: 2          # controller, recorder on /excitation/r1 and r2
+    stall_timeout: 10.0
+recorder_node:
+  ros__parameters:
+    output_dir: bags
+    bag_name: ""                # empty: rcrid_<date>_<time>
+    status_period: 0.5          # [s] /recorder/status and chunk flush period
+    compression: zstd           # zstd | lz4 | none

@@ -1,0 +1,249 @@
+"""Live experiment samples into an ExperimentRecord: the identification node's library half.
+
+:class:`SampleCollector` takes the serialized messages of a run (``raw=True`` subscriptions
+or a bag) one at a time, stores every sample by its index ``k`` into arrays preallocated
+from the plan (``total_samples``), and checks the recording contract as it goes: the index
+of each sample topic runs 0, 1, ..., N-1 with nothing missing, duplicated or beyond the
+plan. Once every sample of the plan and the controller have arrived it builds the same
+:class:`~rcrid_nodes.bag.ExperimentRecord` that :func:`rcrid_nodes.bag.read_bag` returns for
+the bag of the run, so the live and the offline results come from identical inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from rcrid_nodes.cdr import decode_string, decode_xy_stamped
+from rcrid_nodes.errors import CdrError, NonFiniteSampleError, RcridError, SampleIndexError
+from rcrid_nodes.plan import Plan
+
+#: Sample topics -> ExperimentRecord field (docs/design.md, "Topics").
+SAMPLE_FIELDS: dict[str, str] = {
+    "/stage/y": "y",
+    "/stage/u": "u",
+    "/excitation/r1": "r1",
+    "/excitation/r2": "r2",
+}
+PLAN_TOPIC = "/experiment/plan"
+CONTROLLER_TOPIC = "/controller/cexp"
+
+#: Messages kept while waiting for the plan (the latched plan normally comes first).
+MAX_PENDING = 200_000
+
+
+class CollectorError(RcridError):
+    """The live stream breaks the recording contract; the message names topic and index."""
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Where a run stands.
+
+    Attributes
+    ----------
+    received : int
+        Samples complete on every sample topic (the least count over the topics).
+    total : int
+        Samples of the plan (0 before the plan arrived).
+    experiment : str
+        Name of the experiment sample ``received`` belongs to ("" before the plan / at end).
+    experiment_index : int
+        Its position in the plan (-1 if none).
+    period : int
+        Period of that experiment the sample falls in (0-based, transient periods first).
+    steady : bool
+        True when that period is a steady-state period (kept for the FRF).
+    """
+
+    received: int
+    total: int
+    experiment: str
+    experiment_index: int
+    period: int
+    steady: bool
+
+    @property
+    def fraction(self) -> float:
+        """``received / total`` (0 before the plan)."""
+        return self.received / self.total if self.total else 0.0
+
+
+class SampleCollector:
+    """Accumulate one run's serialized messages into preallocated arrays.
+
+    Parameters
+    ----------
+    source : str
+        Name of the data source for error messages and ``ExperimentRecord.source``
+        (e.g. ``"live:/stage"`` or the bag played).
+
+    Examples
+    --------
+    >>> c = SampleCollector("doc")
+    >>> c.progress().total
+    0
+
+    """
+
+    def __init__(self, source: str = "live") -> None:
+        self.source = source
+        self.plan: Plan | None = None
+        self.plan_json: str | None = None
+        self.controller: Any = None
+        self._controller_json: str | None = None
+        self._pending: list[tuple[str, bytes]] = []
+        self._values: dict[str, np.ndarray] = {}
+        self._next = dict.fromkeys(SAMPLE_FIELDS, 0)
+
+    # -- inputs -----------------------------------------------------------------------
+
+    def add(self, topic: str, buf: bytes) -> None:
+        """Take one serialized message of ``topic`` (plan, controller or a sample topic).
+
+        Raises
+        ------
+        CollectorError
+            On a message that does not decode, a second different plan or controller, or a
+            sample index that is not the next one expected (gap, duplicate, reordering or
+            beyond the plan), naming the topic and the indices.
+        NonFiniteSampleError
+            On a NaN or infinite sample value (topic and index named).
+
+        """
+        if topic == PLAN_TOPIC:
+            self._set_plan(self._text(topic, buf))
+        elif topic == CONTROLLER_TOPIC:
+            self._set_controller(self._text(topic, buf))
+        elif topic in SAMPLE_FIELDS:
+            if self.plan is None:
+                if len(self._pending) >= MAX_PENDING:
+                    raise CollectorError(
+                        f"{self.source}: {MAX_PENDING} samples arrived but no plan on {PLAN_TOPIC}"
+                    )
+                self._pending.append((topic, bytes(buf)))
+                return
+            self._add_sample(topic, buf)
+        else:
+            raise CollectorError(f"{self.source}: topic {topic!r} is not an experiment topic")
+
+    def _text(self, topic: str, buf: bytes) -> str:
+        try:
+            return decode_string(buf)
+        except CdrError as exc:
+            raise CollectorError(f"{self.source}: {topic}: {exc}") from None
+
+    def _set_plan(self, text: str) -> None:
+        if self.plan_json is not None:
+            if text != self.plan_json:
+                raise CollectorError(
+                    f"{self.source}: {PLAN_TOPIC}: a different plan arrived during the run; "
+                    "one node run identifies one plan (restart the node for a new run)"
+                )
+            return
+        try:
+            plan = Plan.from_json(text)
+        except ValueError as exc:
+            raise CollectorError(f"{self.source}: {PLAN_TOPIC}: {exc}") from None
+        n = plan.total_samples
+        self.plan, self.plan_json = plan, text
+        self._values = {t: np.full((n, 2), np.nan) for t in SAMPLE_FIELDS}
+        pending, self._pending = self._pending, []
+        for topic, buf in pending:
+            self._add_sample(topic, buf)
+
+    def _set_controller(self, text: str) -> None:
+        from rcrid_nodes.controller import controller_from_json
+
+        try:
+            ctrl = controller_from_json(text)
+        except ValueError as exc:
+            raise CollectorError(f"{self.source}: {CONTROLLER_TOPIC}: {exc}") from None
+        if self.controller is not None and self._controller_json != text:
+            raise CollectorError(
+                f"{self.source}: {CONTROLLER_TOPIC}: a different controller arrived during the run"
+            )
+        self.controller, self._controller_json = ctrl, text
+
+    def _add_sample(self, topic: str, buf: bytes) -> None:
+        try:
+            k, x, y = decode_xy_stamped(buf)
+        except CdrError as exc:
+            raise CollectorError(f"{self.source}: {topic}: {exc}") from None
+        expected = self._next[topic]
+        if k != expected:
+            total = self.plan.total_samples if self.plan else 0
+            if k >= total:
+                why = f"sample index {k} is beyond the plan (total_samples {total})"
+            elif k < expected:
+                why = f"sample index {k} arrived again or out of order (expected {expected})"
+            else:
+                why = f"samples {expected}..{k - 1} missing (gap before index {k})"
+            raise SampleIndexError(f"{self.source}: {topic}: {why}")
+        if k >= self._values[topic].shape[0]:
+            raise SampleIndexError(
+                f"{self.source}: {topic}: sample index {k} is beyond the plan "
+                f"(total_samples {self._values[topic].shape[0]})"
+            )
+        if not (np.isfinite(x) and np.isfinite(y)):
+            raise NonFiniteSampleError(f"{self.source}: {topic}: sample {k} is not finite ({x}, {y})")
+        row = self._values[topic][k]
+        row[0] = x
+        row[1] = y
+        self._next[topic] = k + 1
+
+    # -- state ------------------------------------------------------------------------
+
+    @property
+    def complete(self) -> bool:
+        """True once the plan, the controller and every sample of every topic arrived."""
+        return (
+            self.plan is not None
+            and self.controller is not None
+            and min(self._next.values()) == self.plan.total_samples
+        )
+
+    def counts(self) -> dict[str, int]:
+        """Samples received per sample topic."""
+        return dict(self._next)
+
+    def progress(self) -> Progress:
+        """Samples complete on every topic and the experiment / period they reached."""
+        if self.plan is None:
+            return Progress(0, 0, "", -1, 0, False)
+        n = min(self._next.values())
+        for i, e in enumerate(self.plan.experiments):
+            if e.start_sample <= n < e.stop_sample:
+                period = (n - e.start_sample) // e.period_samples
+                return Progress(
+                    n, self.plan.total_samples, e.name, i, period, period >= e.transient_periods
+                )
+        return Progress(n, self.plan.total_samples, "", -1, 0, False)
+
+    def record(self) -> Any:
+        """The :class:`~rcrid_nodes.bag.ExperimentRecord` of the complete run.
+
+        Raises
+        ------
+        CollectorError
+            If the run is not complete (names what is missing).
+
+        """
+        from rcrid_nodes.bag import ExperimentRecord
+
+        if not self.complete:
+            missing = "the plan" if self.plan is None else (
+                "the controller" if self.controller is None else f"samples (have {self.counts()})"
+            )
+            raise CollectorError(f"{self.source}: run not complete: waiting for {missing}")
+        n = self.plan.total_samples
+        fields = {field: self._values[t] for t, field in SAMPLE_FIELDS.items()}
+        return ExperimentRecord(
+            plan=self.plan,
+            controller=self.controller,
+            k=np.arange(n, dtype=np.int64),
+            source=self.source,
+            **fields,
+        )

@@ -1,0 +1,424 @@
+"""Experiment runner: start the rig's node processes, watch them, stop them, name any fault.
+
+The runner itself stays off the ROS graph (no DDS participant of its own): it supervises
+four processes started with :func:`rcrid_nodes.ros_env.ros_environment` and learns what
+happens on the graph from the recorder, which prints a status line (counts and last sample
+index per topic) on stdout about twice a second.  From those indices it tells which node
+a stalled lockstep loop is waiting for:
+
+============================  ===============================================
+last indices (recorder view)  the node that owes the next message
+============================  ===============================================
+r1 or r2 behind y             excitation_node (no r[k] for the controller)
+u behind y                    controller_node (has y[k], no u[k])
+u equal to y                  plant_node (has u[k], no y[k+1])
+no status line                recorder_node
+============================  ===============================================
+
+Start order (docs/design.md, "Lockstep protocol"): recorder, wait for its ``RCRID_READY``
+line, then controller and excitation, then the plant.  The run is complete when plant,
+controller and excitation exited 0 and the recorder holds N samples on every sample topic;
+then the recorder gets SIGINT and finalises the bag.  Any other exit, a stall longer than
+``stall_timeout`` or an index fault seen by the recorder fails the run with a message that
+names the node; the remaining processes are stopped (SIGINT, then SIGTERM, then SIGKILL).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+from rcrid_nodes.lti import FS
+from rcrid_nodes.ros_env import ros_environment
+
+#: First word of the recorder's one-time readiness line on stdout.
+READY_MARK = "RCRID_READY"
+#: First word of the recorder's periodic status line on stdout (JSON follows).
+STATUS_MARK = "RCRID_STATUS"
+
+#: Rig nodes: name -> Python module run with ``python -m`` (console script of the same name).
+NODE_MODULES: dict[str, str] = {
+    "recorder_node": "rcrid_nodes.nodes.recorder_node",
+    "controller_node": "rcrid_nodes.nodes.controller_node",
+    "excitation_node": "rcrid_nodes.nodes.excitation_node",
+    "plant_node": "sim_plant.plant_node",
+}
+#: Nodes in the lockstep loop; each exits 0 by itself after the last sample.
+LOCKSTEP_NODES: tuple[str, ...] = ("controller_node", "excitation_node", "plant_node")
+_SAMPLE_TOPICS = ("/stage/y", "/stage/u", "/excitation/r1", "/excitation/r2")
+#: Nice value of the nodes off the critical path of the lockstep loop.  The recorder and
+#: the excitation (which runs ``lead`` samples ahead) can fall behind for a while without
+#: slowing the loop; plant and controller answer every sample, so on a busy machine the
+#: scheduler should prefer them.
+BACKGROUND_NICE: dict[str, int] = {"recorder_node": 10, "excitation_node": 5}
+
+
+class ExperimentError(RuntimeError):
+    """The experiment could not be run; the message names the node and the cause."""
+
+
+def config_path(name: str) -> Path:
+    """Path of a file in the ``rcrid_nodes`` config directory (install share or source).
+
+    Raises
+    ------
+    FileNotFoundError
+        If neither the ament share directory nor the source tree has it.
+    """
+    candidates = [Path(__file__).resolve().parents[1] / "config" / name]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        candidates.insert(0, Path(get_package_share_directory("rcrid_nodes")) / "config" / name)
+    except Exception:  # noqa: BLE001 - no ament index (plain venv): use the source tree
+        pass
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise FileNotFoundError(f"config file {name!r} not found in {[str(c) for c in candidates]}")
+
+
+def check_params_file(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
+    """Read a ROS 2 params file for the rig and check its structure.
+
+    Node-level checks (types, ranges, unknown parameters) are done by each node when it
+    starts; this catches what would otherwise be silently ignored: unknown node names and
+    entries without ``ros__parameters``.
+
+    Raises
+    ------
+    ExperimentError
+        Naming the file and the offending key.
+    """
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ExperimentError(f"params file {p}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ExperimentError(f"params file {p}: must map node names to ros__parameters")
+    for node, body in data.items():
+        if node not in NODE_MODULES and node != "/**":
+            raise ExperimentError(
+                f"params file {p}: unknown node {node!r}; known: {sorted(NODE_MODULES)}"
+            )
+        if not isinstance(body, dict) or set(body) != {"ros__parameters"} or not isinstance(
+            body["ros__parameters"], dict
+        ):
+            raise ExperimentError(f"params file {p}: {node}: needs exactly one key "
+                                  "'ros__parameters' holding a mapping")
+    return data
+
+
+@dataclass
+class Progress:
+    """What the runner knows about a run, passed to the progress callback ~1 Hz."""
+
+    done: int
+    total: int | None
+    elapsed: float
+    rtf: float
+    pids: dict[str, int]
+    phase: str
+
+
+@dataclass
+class ExperimentRun:
+    """Outcome of :func:`run_experiment`."""
+
+    bag_dir: Path
+    ok: bool
+    error: str
+    total_samples: int
+    samples_done: int
+    wall_time: float  # from the first sample to the last [s]
+    exit_codes: dict[str, int | None]
+    log_dir: Path
+    final_status: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def rtf(self) -> float:
+        """Lockstep real-time factor: samples per second / 2500."""
+        return self.samples_done / self.wall_time / FS if self.wall_time > 0 else 0.0
+
+
+def _child_setup(nice: int) -> Callable[[], None]:
+    def setup() -> None:  # runs in the child before exec
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PDEATHSIG
+        except OSError:
+            pass
+        if nice:
+            os.nice(nice)
+
+    return setup
+
+
+class NodeProcess:
+    """One node process; stdout lines of the recorder are parsed for status."""
+
+    def __init__(self, name: str, cmd: list[str], env: dict[str, str], log_path: Path,
+                 nice: int = 0) -> None:
+        self.name = name
+        self.log_path = log_path
+        self._log: IO[str] = open(log_path, "w")  # noqa: SIM115 - closed in close()
+        self.ready = threading.Event()
+        self.status: dict[str, Any] | None = None
+        self.status_time = 0.0
+        self._lock = threading.Lock()
+        self.proc = subprocess.Popen(
+            cmd, env=env, stdout=subprocess.PIPE, stderr=self._log, stdin=subprocess.DEVNULL,
+            text=True, bufsize=1, preexec_fn=_child_setup(nice),  # noqa: PLW1509
+        )
+        self._reader = threading.Thread(target=self._read_stdout, daemon=True)
+        self._reader.start()
+
+    def _read_stdout(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            word, _, rest = line.partition(" ")
+            if word in (READY_MARK, STATUS_MARK):
+                try:
+                    st = json.loads(rest)
+                except json.JSONDecodeError:
+                    continue
+                with self._lock:
+                    self.status, self.status_time = st, time.monotonic()
+                if word == READY_MARK:
+                    self.ready.set()
+            else:
+                self._log.write(line)
+                self._log.flush()
+
+    def latest(self) -> tuple[dict[str, Any] | None, float]:
+        """Last status and the monotonic time it arrived."""
+        with self._lock:
+            return self.status, self.status_time
+
+    def poll(self) -> int | None:
+        """Exit status or None while running."""
+        return self.proc.poll()
+
+    def last_error(self) -> str:
+        """The last ``[ERROR]`` / traceback line of the node's log, for messages."""
+        self._log.flush()
+        try:
+            lines = [ln.strip() for ln in self.log_path.read_text().splitlines() if ln.strip()]
+        except OSError:
+            return ""
+        errors = [ln for ln in lines if "ERROR" in ln or "Error" in ln]
+        return (errors or lines or [""])[-1][:500]
+
+    def stop(self, grace: float = 5.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL, waiting ``grace`` seconds in between."""
+        for sig, wait in ((signal.SIGINT, grace), (signal.SIGTERM, grace), (signal.SIGKILL, 5.0)):
+            if self.proc.poll() is not None:
+                break
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+        self._reader.join(2.0)
+        return self.proc.poll()
+
+    def close(self) -> None:
+        """Close the log file."""
+        self._reader.join(1.0)
+        self._log.close()
+
+
+def _counts(status: dict[str, Any] | None) -> dict[str, dict[str, Any]]:
+    return (status or {}).get("topics", {})
+
+
+def _stalled_node(status: dict[str, Any] | None) -> str:
+    """Which node the lockstep loop waits for, from the recorder's last indices."""
+    t = _counts(status)
+    last = {topic: t.get(topic, {}).get("last", -1) for topic in _SAMPLE_TOPICS}
+    y, u = last["/stage/y"], last["/stage/u"]
+    if y < 0:
+        return "plant_node (no y[0] yet)"
+    if min(last["/excitation/r1"], last["/excitation/r2"]) < y:
+        return f"excitation_node (no r[{y}] after y[{y}])"
+    if u < y:
+        return f"controller_node (y[{y}] sent, no u[{y}])"
+    return f"plant_node (u[{u}] sent, no y[{u + 1}])"
+
+
+def _index_faults(status: dict[str, Any] | None) -> str:
+    bad = [f"{topic}: {v['faults']} ({v['first_fault']})" for topic, v in _counts(status).items()
+           if v.get("faults")]
+    return "; ".join(bad)
+
+
+def run_experiment(
+    plan_path: str | os.PathLike[str],
+    bag_dir: str | os.PathLike[str],
+    domain_id: int | None = None,
+    params_file: str | os.PathLike[str] | None = None,
+    stall_timeout: float = 5.0,
+    start_timeout: float = 60.0,
+    progress: Callable[[Progress], None] | None = None,
+    log: IO[str] | None = None,
+) -> ExperimentRun:
+    """Run one experiment plan on the rig and record it to ``bag_dir``.
+
+    Parameters
+    ----------
+    plan_path : path
+        Plan YAML (docs/design.md, "Plan").
+    bag_dir : path
+        Bag directory to create (must not exist); node logs go to
+        ``bag_dir.parent / "logs" / bag_dir.name``.
+    domain_id : int, optional
+        ``ROS_DOMAIN_ID`` of every node (default: the caller's).
+    params_file : path, optional
+        ROS 2 params file for the nodes (default: packaged ``config/rig.yaml``).
+    stall_timeout : float
+        Seconds without progress after which the run fails naming the stalled node; the
+        nodes get twice this as their own ``stall_timeout``.
+    start_timeout : float
+        Seconds allowed for start-up (recorder ready, first sample).
+    progress : callable, optional
+        Called about once a second with a :class:`Progress`.
+    log : file, optional
+        Where progress lines go (e.g. ``sys.stderr``); None for silence.
+
+    Returns
+    -------
+    ExperimentRun
+        ``ok`` False with ``error`` naming the node when a node died, stalled or lost
+        samples.
+    """
+    bag_dir = Path(bag_dir).resolve()
+    plan_path = Path(plan_path).resolve()
+    params = Path(params_file).resolve() if params_file else config_path("rig.yaml")
+    if not plan_path.is_file():
+        raise ExperimentError(f"plan file not found: {plan_path}")
+    if bag_dir.exists():
+        raise ExperimentError(f"bag directory {bag_dir} already exists; choose another name")
+    check_params_file(params)
+    from rcrid_nodes.plan import load_plan
+
+    total = load_plan(plan_path).total_samples  # fail here, not in a node, on a bad plan
+    log_dir = bag_dir.parent / "logs" / bag_dir.name
+    log_dir.mkdir(parents=True, exist_ok=True)
+    env = ros_environment(domain_id)
+    node_stall = f"{2 * stall_timeout!r}"
+    overrides = {
+        "recorder_node": [f"output_dir:={bag_dir.parent}", f"bag_name:={bag_dir.name}"],
+        "controller_node": [f"stall_timeout:={node_stall}"],
+        "excitation_node": [f"plan_file:={plan_path}", f"stall_timeout:={node_stall}"],
+        "plant_node": [f"stall_timeout:={node_stall}", f"start_timeout:={start_timeout!r}"],
+    }
+    procs: dict[str, NodeProcess] = {}
+
+    def say(text: str) -> None:
+        if log is not None:
+            print(f"rcrid experiment: {text}", file=log, flush=True)
+
+    def start(name: str) -> NodeProcess:
+        cmd = [sys.executable, "-m", NODE_MODULES[name], "--ros-args", "--params-file",
+               str(params)]
+        for item in overrides[name]:
+            cmd += ["-p", item]
+        procs[name] = NodeProcess(name, cmd, env, log_dir / f"{name}.log",
+                                  BACKGROUND_NICE.get(name, 0))
+        return procs[name]
+
+    def result(ok: bool, error: str, done: int, wall: float) -> ExperimentRun:
+        codes = {n: p.poll() for n, p in procs.items()}
+        status = procs["recorder_node"].latest()[0] if "recorder_node" in procs else None
+        return ExperimentRun(bag_dir, ok, error, total, done, wall, codes, log_dir,
+                             status or {})
+
+    def died(name: str, code: int) -> str:
+        why = procs[name].last_error()
+        sig = f" (signal {signal.Signals(-code).name})" if code < 0 else ""
+        return (f"{name} exited with status {code}{sig} before the plan was complete"
+                + (f": {why}" if why else "") + f" [log: {procs[name].log_path}]")
+
+    t_first: float | None = None
+    done = 0
+    try:
+        say(f"plan {plan_path.name}: {total} samples; bag {bag_dir}")
+        rec = start("recorder_node")
+        t0 = time.monotonic()
+        while not rec.ready.wait(0.1):
+            code = rec.poll()
+            if code is not None:
+                return result(False, died("recorder_node", code), 0, 0.0)
+            if time.monotonic() - t0 > start_timeout:
+                return result(False, f"recorder_node not ready within {start_timeout} s", 0, 0.0)
+        for name in ("controller_node", "excitation_node", "plant_node"):
+            start(name)
+        t_start = time.monotonic()
+        last_change, last_done = t_start, -1
+        next_report = t_start + 1.0
+        rate_mark = (t_start, 0)
+        while True:
+            time.sleep(0.1)
+            now = time.monotonic()
+            status, status_time = rec.latest()
+            counts = _counts(status)
+            done = min((counts.get(t, {}).get("count", 0) for t in _SAMPLE_TOPICS), default=0)
+            if done > 0 and t_first is None:
+                t_first = now
+            codes = {n: p.poll() for n, p in procs.items()}
+            for name, code in codes.items():
+                if code is not None and (name == "recorder_node" or code != 0):
+                    return result(False, died(name, code), done, now - (t_first or now))
+            faults = _index_faults(status)
+            if faults:
+                return result(False, f"recorder_node saw sample index faults (lost, duplicated "
+                              f"or reordered messages): {faults}", done, now - (t_first or now))
+            complete = all(codes[n] == 0 for n in LOCKSTEP_NODES) and all(
+                counts.get(t, {}).get("count", 0) == total for t in _SAMPLE_TOPICS)
+            if complete:
+                wall = now - (t_first or now)
+                break
+            if done != last_done:
+                last_done, last_change = done, now
+            limit = start_timeout if done == 0 else stall_timeout
+            if now - status_time > max(stall_timeout, 2.0):
+                return result(False, f"recorder_node stalled: no status for "
+                              f"{now - status_time:.1f} s", done, now - (t_first or now))
+            if now - last_change > limit:
+                return result(False, f"stall: no sample for {now - last_change:.1f} s at "
+                              f"{done}/{total}: waiting for {_stalled_node(status)}",
+                              done, now - (t_first or now))
+            if now >= next_report:
+                rate = (done - rate_mark[1]) / (now - rate_mark[0]) / FS
+                rate_mark, next_report = (now, done), now + 1.0
+                rtf = done / (now - t_first) / FS if t_first and now > t_first else 0.0
+                say(f"{done}/{total} samples ({100.0 * done / total:.1f} %), RTF {rtf:.2f} "
+                    f"(last second {rate:.2f})")
+                if progress is not None:
+                    progress(Progress(done, total, now - t_start, rtf,
+                                      {n: p.proc.pid for n, p in procs.items()}, "running"))
+        rec_code = rec.stop()
+        status = rec.latest()[0] or {}
+        if rec_code != 0 or not status.get("final"):
+            return result(False, f"recorder_node did not finalise the bag (status {rec_code}): "
+                          f"{rec.last_error()}", done, wall)
+        say(f"complete: {done} samples in {wall:.1f} s, RTF {done / wall / FS:.2f}; "
+            f"bag {bag_dir}")
+        return result(True, "", done, wall)
+    finally:
+        for name in ("plant_node", "controller_node", "excitation_node", "recorder_node"):
+            if name in procs:
+                procs[name].stop()
+                procs[name].close()

@@ -1,0 +1,571 @@
+"""Order-n control-relevant nominal model as coprime factors (paper Definition 2, Theorem 3).
+
+The nominal model minimises the control-relevant criterion (9),
+``|| W (T(Po, C) - T(P^, C)) V ||_inf``, which by Theorem 3 equals the coprime-factor fit
+(10), ``|| W ([No; Do] - [N^; D^]) ||_inf`` with ``[N^; D^] = [P^; I](De~ + Ne~2 V2^-1 P^)^-1``
+(12), because ``W (T_o - T^) V = W ([No; Do] - [N^; D^]) Ne~`` and ``Ne~`` is co-inner.
+Here it is evaluated at the measured lines from :class:`rcrid_nodes.frf.CoprimeFactorFRF`.
+
+Parametrization (numerically reliable at 2.5 kHz with ~1000 lines): ``P^`` is a discrete
+state-space system ``(A, B, C, 0)`` of order ``n`` with all entries free (the full
+parametrization; its similarity redundancy is harmless for Levenberg-Marquardt), so no
+polynomial basis in ``z`` or ``s`` is ever formed. ``D = 0`` is fixed: the rig has one
+sample of computational delay plus the ZOH, so the true plant is strictly proper, and a
+strictly proper model keeps ``De~ + Ne~2 V2^-1 P^`` equal to ``De~`` at ``z = inf`` (well
+posed for every parameter value).
+
+Steps:
+
+1. Initialisation by the frequency-domain subspace method (McKelvey et al., 1996) on the
+   plant response ``No Do^-1`` at the lines. The basis ``z_k^i`` on the unit circle has
+   unit modulus, so the block-Hankel data matrix is well conditioned; every line is scaled
+   by a control-relevant weight (the first-order sensitivity of (10) to plant errors) or
+   left unscaled, and several row dimensions ``q`` give several starts.
+2. Levenberg-Marquardt (``scipy.optimize.least_squares``) on the weighted residual
+   ``W_k ([No; Do]_k - [N^; D^]_k)`` with the analytic Jacobian of (12):
+   ``d[N^; D^] = [I - N^ E; -D^ E] dP^ D^`` with ``E = Ne~2 V2^-1``.
+3. Lawson iterative reweighting per line, ``w_k <- w_k s_k / sum(w s)`` with ``s_k`` the
+   largest singular value of the weighted residual at line ``k``, moves the weighted
+   2-norm fit towards the infinity norm (10). The best iterate over all starts and
+   reweighting steps, among models that ``C`` stabilizes, is returned.
+
+The baseline :func:`fit_plain_ls` uses the same parametrization and optimizer on the
+unweighted plant residual ``P_data - P^`` (no weights, no Lawson steps).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import control
+import numpy as np
+import scipy.optimize
+
+from rcrid_nodes.errors import RcridError
+from rcrid_nodes.factorizations import (
+    CoinnerLCF,
+    NotStabilizingError,
+    closed_loop_poles,
+    control_relevant_rcf,
+)
+from rcrid_nodes.frf import CoprimeFactorFRF
+from rcrid_nodes.lti import TS, freqresp, unit_circle
+from rcrid_nodes.weights import Weights
+
+#: Default number of integrating / unstable poles the model must be able to hold: two
+#: rigid-body (double-integrator) axes of the wafer stage.
+RIGID_BODY_POLES = 4
+
+
+class FitError(RcridError):
+    """The nominal model fit cannot be carried out with the given data or options."""
+
+
+class OrderTooLowError(FitError):
+    """The requested McMillan degree cannot hold the integrating poles the data require."""
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """Control-relevant nominal model ``P^ = N^ D^^-1`` and how it was obtained.
+
+    Attributes
+    ----------
+    P_hat : control.StateSpace
+        Model of McMillan degree ``order`` (2x2 discrete, ``D = 0``).
+    N_hat, D_hat : control.StateSpace
+        Stable coprime factors of ``P^`` from (12).
+    order : int
+        McMillan degree ``n``.
+    criterion : float
+        Criterion (10) at the lines, ``max_k sigma_max(W_k ([No; Do]_k - [N^; D^]_k))``.
+    criterion_per_line : numpy.ndarray
+        ``(nf,)`` the largest singular value per line.
+    performance : float
+        ``J(P^, C) = || W T(P^, C) V ||_inf`` (1) of the model on a dense grid.
+    performance_grid : int
+        Number of frequencies of that grid (log-spaced plus the lines).
+    f : numpy.ndarray
+        Lines used [Hz].
+    iterations : int
+        Total Jacobian evaluations (Gauss-Newton steps) over all starts and Lawson steps.
+    lawson_iterations : int
+        Reweighting steps per start.
+    starts : int
+        Number of initialisations tried.
+    best_start : str
+        Description of the start that gave the returned model.
+    wall_time : float
+        Seconds spent in :func:`fit_control_relevant`.
+    """
+
+    P_hat: control.StateSpace
+    N_hat: control.StateSpace
+    D_hat: control.StateSpace
+    order: int
+    criterion: float
+    criterion_per_line: np.ndarray
+    performance: float
+    performance_grid: int
+    f: np.ndarray
+    iterations: int
+    lawson_iterations: int
+    starts: int
+    best_start: str
+    wall_time: float
+
+    @property
+    def n_lines(self) -> int:
+        """Number of frequency lines used."""
+        return int(self.f.size)
+
+
+@dataclass(frozen=True)
+class PlainFit:
+    """Baseline order-n model from unweighted least squares on the plant FRF.
+
+    Attributes
+    ----------
+    P_hat : control.StateSpace
+        The model (``D = 0``).
+    order : int
+        McMillan degree.
+    rms_error : float
+        RMS of ``|P_data - P^|`` over lines and elements.
+    iterations : int
+        Jacobian evaluations.
+    wall_time : float
+        Seconds.
+    """
+
+    P_hat: control.StateSpace
+    order: int
+    rms_error: float
+    iterations: int
+    wall_time: float
+
+
+# ---------------------------------------------------------------------------------------
+# parametrization
+
+
+def _unpack(theta: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    A = theta[: n * n].reshape(n, n)
+    B = theta[n * n: n * n + 2 * n].reshape(n, 2)
+    C = theta[n * n + 2 * n:].reshape(2, n)
+    return A, B, C
+
+
+def _pack(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+    return np.concatenate([A.ravel(), B.ravel(), C.ravel()])
+
+
+def _response(theta: np.ndarray, n: int, z: np.ndarray):
+    """``G_k = C (z_k I - A)^-1 B`` with the factors ``C R_k`` and ``R_k B``."""
+    A, B, C = _unpack(theta, n)
+    M = z[:, None, None] * np.eye(n) - A
+    RB = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (z.size, n, 2)))
+    CR = np.swapaxes(np.linalg.solve(np.swapaxes(M, 1, 2),
+                                     np.broadcast_to(C.T.astype(complex), (z.size, n, 2))), 1, 2)
+    return C @ RB, CR, RB
+
+
+def _to_real(x: np.ndarray) -> np.ndarray:
+    return np.concatenate([x.real.ravel(), x.imag.ravel()])
+
+
+def _jac_blocks(left: np.ndarray, CR: np.ndarray, RB: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Jacobian of ``left_k dG_k right_k`` w.r.t. ``[vec A, vec B, vec C]`` (row-major).
+
+    Shapes: ``left (nf, q, 2)``, ``right (nf, 2, r)``; returns ``(nf, q, r, n_par)``.
+    """
+    a = left @ CR  # (nf, q, n)
+    b = RB @ right  # (nf, n, r)
+    nf, q, n = a.shape
+    r = b.shape[2]
+    JA = np.einsum("kpi,kjs->kpsij", a, b).reshape(nf, q, r, n * n)
+    JB = np.einsum("kpi,kjs->kpsij", a, right).reshape(nf, q, r, n * 2)
+    JC = np.einsum("kpi,kjs->kpsij", left, b).reshape(nf, q, r, 2 * n)
+    return np.concatenate([JA, JB, JC], axis=3)
+
+
+class _CoprimeProblem:
+    """Weighted coprime-factor residual (10) with (12) and its analytic Jacobian."""
+
+    def __init__(self, data: CoprimeFactorFRF, lcf: CoinnerLCF, weights: Weights, n: int):
+        f = data.f
+        self.n = n
+        self.z = unit_circle(f)
+        self.NoDo = data.NoDo
+        self.De = freqresp(lcf.De, f)
+        self.E = freqresp(lcf.Ne2, f) @ np.linalg.inv(freqresp(weights.V2, f))  # Ne~2 V2^-1
+        W = np.zeros((f.size, 4, 4), dtype=complex)
+        W[:, :2, :2] = freqresp(weights.Wy, f)
+        W[:, 2:, 2:] = freqresp(weights.Wu, f)
+        self.W = W
+        self.sqrt_w = np.full(f.size, 1.0 / np.sqrt(f.size))
+        self.njev = 0
+
+    def factors(self, G: np.ndarray) -> np.ndarray:
+        D = np.linalg.inv(self.De + self.E @ G)
+        return np.concatenate([G @ D, D], axis=1)
+
+    def weighted_error(self, theta: np.ndarray) -> np.ndarray:
+        G, _, _ = _response(theta, self.n, self.z)
+        return self.W @ (self.NoDo - self.factors(G))
+
+    def residual(self, theta: np.ndarray) -> np.ndarray:
+        return _to_real(self.sqrt_w[:, None, None] * self.weighted_error(theta))
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        self.njev += 1
+        G, CR, RB = _response(theta, self.n, self.z)
+        ND = self.factors(G)
+        N, D = ND[:, :2], ND[:, 2:]
+        L = np.concatenate([np.eye(2) - N @ self.E, -D @ self.E], axis=1)  # (nf, 4, 2)
+        J = -_jac_blocks(self.sqrt_w[:, None, None] * (self.W @ L), CR, RB, D)
+        J = J.reshape(-1, J.shape[-1])
+        return np.concatenate([J.real, J.imag], axis=0)
+
+
+class _PlainProblem:
+    """Unweighted plant residual ``P_data - P^`` and its Jacobian."""
+
+    def __init__(self, P: np.ndarray, f: np.ndarray, n: int):
+        self.n = n
+        self.z = unit_circle(f)
+        self.P = P
+        self.njev = 0
+        self.eye = np.broadcast_to(np.eye(2, dtype=complex), (f.size, 2, 2))
+
+    def residual(self, theta: np.ndarray) -> np.ndarray:
+        G, _, _ = _response(theta, self.n, self.z)
+        return _to_real(self.P - G)
+
+    def jacobian(self, theta: np.ndarray) -> np.ndarray:
+        self.njev += 1
+        _, CR, RB = _response(theta, self.n, self.z)
+        J = -_jac_blocks(self.eye, CR, RB, self.eye)
+        J = J.reshape(-1, J.shape[-1])
+        return np.concatenate([J.real, J.imag], axis=0)
+
+
+# ---------------------------------------------------------------------------------------
+# frequency-domain subspace initialisation
+
+
+def fd_subspace(P: np.ndarray, f: np.ndarray, n: int, q: int,
+                line_weights: np.ndarray | None = None) -> np.ndarray:
+    """Frequency-domain subspace estimate of a strictly proper ``(A, B, C)`` of order ``n``.
+
+    Parameters
+    ----------
+    P : numpy.ndarray
+        ``(nf, p, m)`` frequency response at ``z_k = exp(j 2 pi f_k Ts)``.
+    f : numpy.ndarray
+        ``(nf,)`` frequencies [Hz].
+    n : int
+        Model order.
+    q : int
+        Block rows of the data matrix (``q > n / p``).
+    line_weights : numpy.ndarray, optional
+        ``(nf,)`` positive weight per line (emphasis of the fit).
+
+    Returns
+    -------
+    numpy.ndarray
+        Parameter vector ``[vec A, vec B, vec C]`` (row-major), ``D = 0``.
+
+    Notes
+    -----
+    McKelvey, Akcay, Ljung (1996), Algorithm 1 (discrete time): with
+    ``Y = [z_k^i P_k]`` and ``U = [z_k^i I]`` (rows ``i = 0..q-1``, columns the lines,
+    real and imaginary parts side by side), the range of the extended observability
+    matrix is the dominant left singular subspace of ``Y`` projected on the orthogonal
+    complement of the row space of ``U``. ``A`` follows from its shift invariance, ``C``
+    from its first block row, ``B`` from weighted linear least squares.
+    """
+    nf, p, m = P.shape
+    z = unit_circle(f)
+    w = np.ones(nf) if line_weights is None else np.asarray(line_weights, dtype=float)
+    powers = z[None, :] ** np.arange(q)[:, None]  # (q, nf)
+    Y = (powers[:, None, :, None, None] * P[None, None, :, :, :])  # (q, 1, nf, p, m)
+    Y = np.transpose(Y[:, 0], (0, 2, 1, 3)).reshape(q * p, nf * m)
+    U = (powers[:, None, :, None, None] * np.eye(m)[None, None, None])
+    U = np.transpose(U[:, 0], (0, 2, 1, 3)).reshape(q * m, nf * m)
+    cw = np.repeat(w, m)
+    Y = Y * cw
+    U = U * cw
+    Yr = np.hstack([Y.real, Y.imag])
+    Ur = np.hstack([U.real, U.imag])
+    # LQ of [U; Y]: the projection of Y on the complement of row(U) is L22 Q2
+    _, Rm = np.linalg.qr(np.vstack([Ur, Yr]).T, mode="reduced")
+    L = Rm.T
+    L22 = L[q * m:, q * m:]
+    Us, _, _ = np.linalg.svd(L22)
+    O = Us[:, :n]
+    C = O[:p]
+    A = np.linalg.lstsq(O[:-p], O[p:], rcond=None)[0]
+    # B by weighted linear least squares: P_k = C (z_k I - A)^-1 B
+    CR = np.swapaxes(np.linalg.solve(np.swapaxes(z[:, None, None] * np.eye(n) - A, 1, 2),
+                                     np.broadcast_to(C.T.astype(complex), (nf, n, p))), 1, 2)
+    # vec_rows(CR B) for each column j of B: P_k[:, j] = CR_k B[:, j]
+    Mtx = (w[:, None, None] * CR).reshape(nf * p, n)
+    rhs = (w[:, None, None] * P).reshape(nf * p, m)
+    B = np.linalg.lstsq(np.vstack([Mtx.real, Mtx.imag]), np.vstack([rhs.real, rhs.imag]),
+                        rcond=None)[0]
+    return _pack(A, B, C)
+
+
+# ---------------------------------------------------------------------------------------
+# fits
+
+
+def _check_order(n: int, rigid_body_poles: int) -> None:
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise FitError(f"model order must be a positive integer, got {n!r}")
+    if rigid_body_poles < 0:
+        raise FitError(f"rigid_body_poles must be >= 0, got {rigid_body_poles}")
+    if n < rigid_body_poles:
+        raise OrderTooLowError(
+            f"model order n = {n} is below the {rigid_body_poles} integrating (rigid-body) "
+            f"poles the data require (double integrator per axis); use n >= {rigid_body_poles}"
+        )
+
+
+def _system(theta: np.ndarray, n: int) -> control.StateSpace:
+    A, B, C = _unpack(theta, n)
+    return control.ss(A, B, C, np.zeros((2, 2)), TS)
+
+
+def _starts(P: np.ndarray, f: np.ndarray, n: int, weighted: np.ndarray | None,
+            n_starts: int) -> list[tuple[str, np.ndarray]]:
+    qs = [n + 1, 2 * n, n // 2 + 2]
+    specs = []
+    for q in qs:
+        if weighted is not None:
+            specs.append((f"subspace q={q}, control-relevant line weights", q, weighted))
+        specs.append((f"subspace q={q}, unweighted", q, None))
+    out = []
+    for name, q, w in specs[:n_starts]:
+        try:
+            theta = fd_subspace(P, f, n, q, w)
+        except np.linalg.LinAlgError:
+            continue
+        if np.all(np.isfinite(theta)):
+            out.append((name, theta))
+    return out
+
+
+def _dense_performance(P_hat: control.StateSpace, C: control.StateSpace, weights: Weights,
+                       f_lines: np.ndarray) -> tuple[float, int]:
+    """``J(P^, C) = || W T(P^, C) V ||_inf`` (1) on a log grid plus the lines."""
+    f = np.unique(np.concatenate([np.geomspace(0.1, 0.5 / TS * 0.999, 4000), f_lines]))
+    P = freqresp(P_hat, f)
+    Cf = freqresp(C, f)
+    S = np.linalg.inv(np.eye(2) + Cf @ P)
+    CI = np.concatenate([Cf, np.broadcast_to(np.eye(2), (f.size, 2, 2))], axis=2)
+    T = np.concatenate([P @ S, S], axis=1) @ CI
+    W = np.zeros((f.size, 4, 4), dtype=complex)
+    V = np.zeros((f.size, 4, 4), dtype=complex)
+    W[:, :2, :2], W[:, 2:, 2:] = freqresp(weights.Wy, f), freqresp(weights.Wu, f)
+    V[:, :2, :2], V[:, 2:, 2:] = freqresp(weights.V2, f), freqresp(weights.V1, f)
+    return float(np.linalg.norm(W @ T @ V, ord=2, axis=(1, 2)).max()), int(f.size)
+
+
+def fit_control_relevant(
+    data: CoprimeFactorFRF,
+    lcf: CoinnerLCF,
+    weights: Weights,
+    C: control.StateSpace,
+    n: int = 8,
+    rigid_body_poles: int = RIGID_BODY_POLES,
+    n_starts: int = 4,
+    lawson_iterations: int = 12,
+    max_nfev: int = 200,
+) -> FitResult:
+    """Control-relevant nominal model of McMillan degree ``n`` by the coprime-factor fit (10).
+
+    Parameters
+    ----------
+    data : rcrid_nodes.frf.CoprimeFactorFRF
+        ``[No; Do]`` at the identification lines (from :func:`rcrid_nodes.frf.coprime_factor_frf`).
+    lcf : CoinnerLCF
+        ``{Ne~, De~}`` of ``[C V2, V1]`` used to form ``data``.
+    weights : Weights
+        Criterion weights; ``Wy``, ``Wu`` weight the residual, ``V2`` enters (12).
+    C : control.StateSpace
+        The experimental controller Cexp.
+    n : int
+        McMillan degree of ``P^`` (default 8: two rigid-body modes, two resonances).
+    rigid_body_poles : int
+        Integrating poles the model must contain (default 4: a double integrator per
+        axis, known from the mechanics). ``n`` below it is refused.
+    n_starts : int
+        Subspace initialisations tried (row dimensions ``q`` and line weightings).
+    lawson_iterations : int
+        Lawson reweighting steps per start (0: the weighted 2-norm fit only).
+    max_nfev : int
+        Residual evaluations per Levenberg-Marquardt solve.
+
+    Returns
+    -------
+    FitResult
+        The best model over starts and reweighting steps that ``C`` stabilizes.
+
+    Raises
+    ------
+    OrderTooLowError
+        If ``n < rigid_body_poles``.
+    NotStabilizingError
+        If ``C`` stabilizes none of the fitted models (Theorem 3 needs a stabilized
+        model; the factors (12) would be unstable).
+    FitError
+        Bad options or data.
+
+    Notes
+    -----
+    Minimises (10), which equals (9) by Theorem 3 because ``Ne~`` is co-inner. See the
+    module docstring for the parametrization and the algorithm.
+    """
+    t0 = time.perf_counter()
+    _check_order(n, rigid_body_poles)
+    if not np.all(np.isfinite(data.NoDo)):
+        raise FitError("coprime-factor data [No; Do] contain NaN or Inf")
+    prob = _CoprimeProblem(data, lcf, weights, n)
+    f = data.f
+    # plant response from the data for the initialisation only: Po = No Do^-1
+    P_data = data.NoDo[:, :2] @ np.linalg.inv(data.NoDo[:, 2:])
+    # control-relevant line weight: first-order gain from a plant error to the residual
+    ND0 = data.NoDo
+    L0 = np.concatenate([np.eye(2) - ND0[:, :2] @ prob.E, -ND0[:, 2:] @ prob.E], axis=1)
+    cr_w = (np.linalg.norm(prob.W @ L0, ord=2, axis=(1, 2))
+            * np.linalg.norm(ND0[:, 2:], ord=2, axis=(1, 2)))
+    starts = _starts(P_data, f, n, cr_w, n_starts)
+    if not starts:
+        raise FitError("no subspace initialisation could be computed from the data")
+    best: tuple[float, np.ndarray, np.ndarray, str] | None = None
+    unstable_seen = 0
+    for name, theta in starts:
+        prob.sqrt_w = np.full(f.size, 1.0 / np.sqrt(f.size))
+        wl = np.full(f.size, 1.0 / f.size)
+        for _ in range(lawson_iterations + 1):
+            try:
+                sol = scipy.optimize.least_squares(prob.residual, theta, jac=prob.jacobian,
+                                                   method="lm", x_scale="jac",
+                                                   max_nfev=max_nfev)
+            except (np.linalg.LinAlgError, ValueError):
+                break
+            theta = sol.x
+            s = np.linalg.norm(prob.weighted_error(theta), ord=2, axis=(1, 2))
+            if not np.all(np.isfinite(s)):
+                break
+            crit = float(s.max())
+            stable = max(abs(closed_loop_poles(_system(theta, n), C))) < 1.0
+            if not stable:
+                unstable_seen += 1
+            elif best is None or crit < best[0]:
+                best = (crit, theta.copy(), s, name)
+            wl = wl * s
+            wl = np.maximum(wl / wl.sum(), 1e-12 / f.size)
+            wl /= wl.sum()
+            prob.sqrt_w = np.sqrt(wl)
+    if best is None:
+        raise NotStabilizingError(
+            f"the controller does not stabilize any fitted order-{n} model "
+            f"({unstable_seen} candidates from {len(starts)} starts had unstable closed loops)"
+        )
+    crit, theta, s, name = best
+    P_hat = _system(theta, n)
+    N_hat, D_hat = control_relevant_rcf(P_hat, lcf, weights, C)
+    perf, n_grid = _dense_performance(P_hat, C, weights, f)
+    return FitResult(
+        P_hat=P_hat, N_hat=N_hat, D_hat=D_hat, order=n, criterion=crit,
+        criterion_per_line=s, performance=perf, performance_grid=n_grid, f=f,
+        iterations=prob.njev, lawson_iterations=lawson_iterations, starts=len(starts),
+        best_start=name, wall_time=time.perf_counter() - t0,
+    )
+
+
+def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
+                 rigid_body_poles: int = RIGID_BODY_POLES, max_nfev: int = 400) -> PlainFit:
+    """Baseline: order-``n`` model by plain unweighted least squares on the plant FRF.
+
+    Parameters
+    ----------
+    frf_P : numpy.ndarray
+        ``(nf, 2, 2)`` plant FRF (e.g. :attr:`rcrid_nodes.frf.ClosedLoopFRF.plant`).
+    f : numpy.ndarray
+        ``(nf,)`` frequencies [Hz].
+    n : int
+        McMillan degree.
+    rigid_body_poles : int
+        As in :func:`fit_control_relevant`.
+    max_nfev : int
+        Residual evaluations of the Levenberg-Marquardt solve.
+
+    Returns
+    -------
+    PlainFit
+        Model minimising ``sum_k ||P_data_k - P^_k||_F^2``.
+
+    Raises
+    ------
+    OrderTooLowError
+        If ``n < rigid_body_poles``.
+
+    Notes
+    -----
+    Same parametrization and optimizer as :func:`fit_control_relevant`, unweighted
+    subspace start, no Lawson steps: the classical open-loop fit the paper's
+    control-relevant criterion (9) is compared against.
+    """
+    t0 = time.perf_counter()
+    _check_order(n, rigid_body_poles)
+    P = np.asarray(frf_P)
+    f = np.asarray(f, dtype=float)
+    if not np.all(np.isfinite(P)):
+        raise FitError("plant FRF contains NaN or Inf")
+    prob = _PlainProblem(P, f, n)
+    theta = fd_subspace(P, f, n, 2 * n)
+    sol = scipy.optimize.least_squares(prob.residual, theta, jac=prob.jacobian, method="lm",
+                                       x_scale="jac", max_nfev=max_nfev)
+    P_hat = _system(sol.x, n)
+    rms = float(np.sqrt(np.mean(np.abs(P - freqresp(P_hat, f)) ** 2)))
+    return PlainFit(P_hat=P_hat, order=n, rms_error=rms, iterations=prob.njev,
+                    wall_time=time.perf_counter() - t0)
+
+
+def control_relevant_criterion(P_hat: control.StateSpace, T: np.ndarray, f: np.ndarray,
+                               C: control.StateSpace, weights: Weights) -> float:
+    """Criterion (9), ``max_k sigma_max(W (T_k - T(P^, C)_k) V)``, at the given lines.
+
+    Parameters
+    ----------
+    P_hat : control.StateSpace
+        Model.
+    T : numpy.ndarray
+        ``(nf, 4, 4)`` closed-loop FRF ``T(Po, C)`` (measured or true).
+    f : numpy.ndarray
+        ``(nf,)`` frequencies [Hz].
+    C : control.StateSpace
+        Controller.
+    weights : Weights
+        Criterion weights.
+
+    Returns
+    -------
+    float
+        The criterion value.
+    """
+    P = freqresp(P_hat, f)
+    Cf = freqresp(C, f)
+    S = np.linalg.inv(np.eye(2) + Cf @ P)
+    CI = np.concatenate([Cf, np.broadcast_to(np.eye(2), (f.size, 2, 2))], axis=2)
+    That = np.concatenate([P @ S, S], axis=1) @ CI
+    W = np.zeros((f.size, 4, 4), dtype=complex)
+    V = np.zeros((f.size, 4, 4), dtype=complex)
+    W[:, :2, :2], W[:, 2:, 2:] = freqresp(weights.Wy, f), freqresp(weights.Wu, f)
+    V[:, :2, :2], V[:, 2:, 2:] = freqresp(weights.V2, f), freqresp(weights.V1, f)
+    return float(np.linalg.norm(W @ (T - That) @ V, ord=2, axis=(1, 2)).max())

@@ -1,0 +1,137 @@
+"""Excitation node: publishes the plan and the multisine references ``r1[k]``, ``r2[k]``.
+
+Resolves the plan YAML in ``plan_file`` (default: the packaged ``config/default_plan.yaml``),
+publishes it on the latched ``/experiment/plan``, precomputes the whole reference signal
+and runs ``lead`` samples ahead of the plant: ``r[0..lead-1]`` at start, then refilled up to
+``r[k+lead]`` on receipt of ``y[k]`` whenever fewer than ``lead/2`` are outstanding.  Exits 0 once ``y[N-1]`` arrived and everything was acknowledged.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rclpy.duration import Duration
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from rcrid_nodes.cdr import decode_xy_stamped, encode_string, encode_xy_stamped
+from rcrid_nodes.experiment import config_path
+from rcrid_nodes.plan import load_plan, plan_signal
+from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_PLAN, TOPIC_R1, TOPIC_R2, TOPIC_Y
+from rcrid_nodes.rawio import (
+    ConfigError,
+    ParamSpec,
+    RawLoop,
+    RigError,
+    StopRequest,
+    declare_checked,
+    node_main,
+)
+
+PARAMETERS = (
+    ParamSpec("plan_file", "", "experiment plan YAML; empty: config/default_plan.yaml"),
+    ParamSpec("lead", 200, "samples the references run ahead of the last y received", 2, 4000),
+    ParamSpec("poll_period", 0.004, "sleep between batches of y (fewer wake-ups; must stay "
+              "well below lead / sample rate) [s]", 0.0, 0.05),
+    ParamSpec("min_subscribers", 2, "matched subscriptions of r1 and r2 (controller, "
+              "recorder) before the first reference is sent", 0, 64),
+    ParamSpec("stall_timeout", 10.0, "max wait for y[k] once running [s]", 0.1, 3600.0),
+)
+
+
+class ExcitationNode(Node):
+    """Streams the plan's reference signal ahead of the plant."""
+
+    def __init__(self) -> None:
+        super().__init__("excitation_node")
+        p = declare_checked(self, PARAMETERS)
+        path = p["plan_file"] or str(config_path("default_plan.yaml"))
+        try:
+            plan = load_plan(path)
+        except (ValueError, OSError) as exc:
+            raise ConfigError(f"excitation_node: parameter 'plan_file' = {path!r}: {exc}") from exc
+        self._signal = plan_signal(plan)  # (N, 4): r2_x r2_y r1_x r1_y
+        self._total = plan.total_samples
+        self._lead = p["lead"]
+        self._poll_period = p["poll_period"]
+        self._min_subscribers = p["min_subscribers"]
+        self._stall_timeout = p["stall_timeout"]
+        self._plan_pub = self.create_publisher(String, TOPIC_PLAN, LATCHED_QOS)
+        self._plan_pub.publish(encode_string(plan.to_json()))
+        self._r1_pub = self.create_publisher(Vector3Stamped, TOPIC_R1, EXPERIMENT_QOS)
+        self._r2_pub = self.create_publisher(PointStamped, TOPIC_R2, EXPERIMENT_QOS)
+        self._loop = RawLoop(self)
+        self._loop.subscribe(PointStamped, TOPIC_Y, EXPERIMENT_QOS, self.on_y)
+        self._next_y = 0
+        self._next_r = 0
+        self.get_logger().info(f"plan {plan.name!r} from {path}: {self._total} samples")
+
+    def _publish_until(self, stop_k: int) -> None:
+        """Publish references up to (excluding) ``stop_k`` (capped at N)."""
+        s = self._signal
+        for k in range(self._next_r, min(stop_k, self._total)):
+            self._r2_pub.publish(encode_xy_stamped(k, float(s[k, 0]), float(s[k, 1])))
+            self._r1_pub.publish(encode_xy_stamped(k, float(s[k, 2]), float(s[k, 3])))
+            self._next_r = k + 1
+
+    def on_y(self, raw: bytes) -> None:
+        """``y[k]`` arrived: keep the references between lead/2 and lead samples ahead.
+
+        Refilling in bursts of lead/2 (instead of one r per y) lets the controller and the
+        recorder take the references in batches: fewer wake-ups on the shared cores.
+        """
+        k = decode_xy_stamped(raw)[0]
+        if k != self._next_y:
+            raise RigError(f"excitation_node: {TOPIC_Y} delivered sample {k}, expected "
+                           f"{self._next_y}")
+        self._next_y = k + 1
+        if self._next_r - self._next_y <= self._lead // 2:
+            self._publish_until(self._next_y + self._lead)
+
+    def _subscribed(self) -> bool:
+        return min(self._r1_pub.get_subscription_count(),
+                   self._r2_pub.get_subscription_count()) >= self._min_subscribers
+
+    def run(self, stop: StopRequest) -> bool:
+        """Stream references until ``y[N-1]`` was seen; True when the run completed."""
+        spin_once = self._loop.spin_once
+        while not self._subscribed():
+            if stop.requested:
+                return False
+            spin_once(0.02)
+        self._publish_until(self._lead)
+        t_idle = None
+        while self._next_y < self._total:
+            if spin_once(0.05):
+                t_idle = None
+                if self._poll_period:
+                    time.sleep(self._poll_period)  # let y accumulate: one wake-up per batch
+                continue
+            if stop.requested:
+                self.get_logger().warning(f"interrupted at sample {self._next_y} of "
+                                          f"{self._total}")
+                return False
+            if self._next_y == 0:
+                continue  # plant not started yet
+            now = time.monotonic()
+            t_idle = t_idle or now
+            if now - t_idle > self._stall_timeout:
+                raise RigError(f"excitation_node: stall: no y[{self._next_y}] on {TOPIC_Y} for "
+                               f"{self._stall_timeout} s")
+        for pub in (self._r1_pub, self._r2_pub, self._plan_pub):
+            if not pub.wait_for_all_acked(Duration(seconds=self._stall_timeout)):
+                raise RigError(f"excitation_node: {pub.topic_name} not acknowledged within "
+                               f"{self._stall_timeout} s")
+        self.get_logger().info(f"done: {self._total} samples")
+        return True
+
+
+def main(args: list[str] | None = None) -> None:
+    """Console script ``excitation_node``."""
+    sys.exit(node_main(ExcitationNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,230 @@
+"""Identification node: experiment topics in, the model set and its bounds out (issue 5).
+
+Subscribes (serialized, ``raw=True``) to the plan, the controller and the four sample
+topics, collects the run with :class:`~rcrid_nodes.collector.SampleCollector` (every index
+checked), and once the plan is complete runs :func:`rcrid_nodes.pipeline.identify` on the
+resulting :class:`~rcrid_nodes.bag.ExperimentRecord` in a worker thread while the node keeps
+spinning. Results go to latched topics (:mod:`rcrid_nodes.result_msgs`, documented in
+``docs/results_format.md``) and to ``results_dir`` through ``Results.save``; the status is a
+``diagnostic_msgs/DiagnosticArray`` on ``/rcrid/status``.
+
+All or nothing: results are published only after the pipeline finished, every message was
+built and the files were written; any failure publishes an ERROR status naming it and no
+result topic at all.
+
+Parameters (``ros2 param describe`` shows the ranges): ``results_dir``, ``config``,
+``source``, ``status_period``, ``exit_when_done``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import traceback
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from rcrid_nodes import result_msgs
+from rcrid_nodes.collector import CONTROLLER_TOPIC, PLAN_TOPIC, SampleCollector
+from rcrid_nodes.errors import RcridError
+from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_R1, TOPIC_R2, TOPIC_U, TOPIC_Y
+from rcrid_nodes.rawio import ParamSpec, RawLoop, RigError, StopRequest, declare_checked, node_main
+
+PARAMS = (
+    ParamSpec("results_dir", "results/live", "folder the results files are written to ('' = none)"),
+    ParamSpec("config", "", "pipeline configuration file (YAML/JSON; '' = defaults)"),
+    ParamSpec("source", "live", "name of the data source recorded in the results"),
+    ParamSpec("status_period", 0.5, "seconds between status messages", low=0.05, high=60.0),
+    ParamSpec("exit_when_done", False, "exit after publishing the results (or an error)"),
+)
+
+#: Topic -> message class of every subscription.
+INPUT_TOPICS: dict[str, type] = {
+    PLAN_TOPIC: String,
+    CONTROLLER_TOPIC: String,
+    TOPIC_Y: PointStamped,
+    TOPIC_U: Vector3Stamped,
+    TOPIC_R1: Vector3Stamped,
+    TOPIC_R2: PointStamped,
+}
+
+
+class IdentificationNode(Node):
+    """Collect a run, identify it in a worker thread, publish results and status."""
+
+    def __init__(self) -> None:
+        super().__init__("identification", automatically_declare_parameters_from_overrides=False)
+        self.params = declare_checked(self, PARAMS)
+        self.config = _load_config(self.params["config"])
+        self.collector = SampleCollector(self.params["source"])
+        self.loop = RawLoop(self)
+        for topic, msg_type in INPUT_TOPICS.items():
+            qos = LATCHED_QOS if msg_type is String else EXPERIMENT_QOS
+            self.loop.subscribe(msg_type, topic, qos, lambda buf, t=topic: self.on_message(t, buf))
+        self.status_pub = self.create_publisher(DiagnosticArray, result_msgs.TOPIC_STATUS, LATCHED_QOS)
+        self.result_pubs = {
+            topic: self.create_publisher(msg_type, topic, LATCHED_QOS)
+            for topic, msg_type in result_msgs.RESULT_TOPICS.items()
+        }
+        self.state = "waiting"  # waiting | collecting | identifying | done | error
+        self.detail = "waiting for the plan on " + PLAN_TOPIC
+        self.extra: dict[str, str] = {}
+        self.stage = ("", 0.0)  # pipeline progress, written by the worker thread
+        self.worker: threading.Thread | None = None
+        self.outcome: tuple[Any, str | None] | None = None  # (results, error) from the worker
+        self.t_identify = 0.0
+
+    def on_message(self, topic: str, buf: bytes) -> None:
+        """Hand a serialized experiment message to the collector (raw subscription handler)."""
+        if self.state not in ("waiting", "collecting"):
+            return
+        try:
+            self.collector.add(topic, buf)
+        except RcridError as exc:
+            self.fail(str(exc))
+            return
+        if self.state == "waiting" and self.collector.plan is not None:
+            self.state = "collecting"
+
+    def run(self, stop: StopRequest) -> bool:
+        """Spin until stopped (or until done / failed with ``exit_when_done``)."""
+        next_status = 0.0
+        while not stop.requested:
+            self.loop.spin_once(0.05)
+            if self.state == "collecting" and self.collector.complete:
+                self.start_identification()
+            if self.worker is not None and not self.worker.is_alive() and self.outcome is not None:
+                self.finish_identification()
+            now = time.monotonic()
+            if now >= next_status:
+                self.publish_status()
+                next_status = now + self.params["status_period"]
+            if self.params["exit_when_done"] and self.state in ("done", "error"):
+                self.publish_status()
+                self.wait_acked()
+                if self.state == "error":
+                    raise RigError(f"identification: {self.detail}")
+                return True
+        return False
+
+    def start_identification(self) -> None:
+        """Build the record of the complete run and start the pipeline in a worker thread."""
+        try:
+            record = self.collector.record()
+        except RcridError as exc:
+            self.fail(str(exc))
+            return
+        self.state, self.detail = "identifying", "pipeline started"
+        self.t_identify = time.monotonic()
+        self.worker = threading.Thread(target=self.identify, args=(record,), daemon=True)
+        self.worker.start()
+        self.publish_status()
+
+    def identify(self, record: Any) -> None:
+        """Worker thread: the one pipeline function, errors caught for the status."""
+        try:
+            from rcrid_nodes.pipeline import identify
+
+            results = identify([record], self.config, progress=self.on_progress)
+            self.outcome = (results, None)
+        except Exception as exc:  # any failure must reach the status, never kill silently
+            self.get_logger().error(traceback.format_exc())
+            self.outcome = (None, f"pipeline failed: {type(exc).__name__}: {exc}")
+
+    def on_progress(self, stage: str, fraction: float) -> None:
+        """Pipeline progress callback (worker thread): only stores, the loop publishes."""
+        self.stage = (str(stage), float(fraction))
+
+    def finish_identification(self) -> None:
+        """Convert, write and publish the results, all or nothing."""
+        results, error = self.outcome
+        self.worker, self.outcome = None, None
+        if error is not None:
+            self.fail(error)
+            return
+        try:
+            messages = result_msgs.results_to_messages(results)
+            if self.params["results_dir"]:
+                paths = results.save(self.params["results_dir"])
+                self.extra["results_json"] = str(paths.get("json", ""))
+        except Exception as exc:  # conversion or file errors: nothing is published
+            self.fail(f"results not published: {type(exc).__name__}: {exc}")
+            return
+        for topic, msg in messages.items():
+            self.result_pubs[topic].publish(msg)
+        s = results.summary
+        for key in ("gamma", "J_nominal", "J_bound", "J_wc", "order"):
+            if key in s:
+                self.extra[key] = repr(s[key])
+        self.extra["identify_seconds"] = f"{time.monotonic() - self.t_identify:.3f}"
+        self.state, self.detail = "done", "results published on /rcrid/*"
+        self.get_logger().info(f"results published: {self.extra}")
+        self.publish_status()
+
+    def fail(self, message: str) -> None:
+        """Enter the error state: ERROR status, no result published from now on."""
+        self.state, self.detail = "error", message
+        self.get_logger().error(message)
+        self.publish_status()
+
+    def publish_status(self) -> None:
+        """Publish the current state on ``/rcrid/status``."""
+        p = self.collector.progress()
+        values = {"state": self.state, "samples_received": str(p.received),
+                  "samples_total": str(p.total), "experiment": p.experiment,
+                  "period": str(p.period), "steady_state": str(p.steady).lower(),
+                  **{f"count {t}": str(n) for t, n in self.collector.counts().items()}}
+        message = self.detail
+        if self.state == "collecting":
+            message = (f"collecting {p.received}/{p.total} samples: experiment {p.experiment!r} "
+                       f"period {p.period} ({'steady' if p.steady else 'transient'})")
+        elif self.state == "identifying":
+            stage, fraction = self.stage
+            message = f"identifying: {stage or 'started'} ({100 * fraction:.0f} %)"
+            values.update(stage=stage, stage_fraction=f"{fraction:.3f}")
+        values.update(self.extra)
+        level = DiagnosticStatus.ERROR if self.state == "error" else DiagnosticStatus.OK
+        status = DiagnosticStatus(level=level, name="rcrid/identification", message=message,
+                                  hardware_id="rcrid",
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.status_pub.publish(array)
+
+    def wait_acked(self, timeout_s: float = 5.0) -> None:
+        """Give latched messages time to reach the matched subscribers before exiting."""
+        from rclpy.duration import Duration
+
+        for pub in (self.status_pub, *self.result_pubs.values()):
+            pub.wait_for_all_acked(Duration(seconds=timeout_s))
+
+    def destroy_node(self) -> None:
+        """Release the wait set before the node."""
+        self.loop.close()
+        super().destroy_node()
+
+
+def _load_config(path: str) -> Any:
+    """Pipeline configuration from ``path`` (``None`` = the pipeline's defaults)."""
+    if not path:
+        return None
+    from rcrid_nodes.cli.analyze import load_config
+    from rcrid_nodes.rawio import ConfigError
+
+    try:
+        return load_config(path)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"identification: parameter 'config' = {path!r}: {exc}") from exc
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``identification_node``."""
+    return node_main(IdentificationNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

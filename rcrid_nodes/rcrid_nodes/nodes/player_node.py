@@ -1,0 +1,155 @@
+"""Player node: replay a recorded bag onto its original topics, without loss (issue 5).
+
+Reads the bag with :func:`rcrid_nodes.bag.iter_raw_messages` and publishes each message's
+recorded CDR bytes unchanged (``Publisher.publish(bytes)``), in log-time order, with the
+QoS the rig published it with (:data:`rcrid_nodes.qos.TOPIC_QOS`: plan and controller
+latched, sample streams reliable depth 5000). The recorded ``/clock`` is replayed too, so
+nodes with ``use_sim_time`` follow the bag's sim time (a bag without ``/clock`` gets one
+synthesized from the log times).
+
+No loss: before starting, the player waits until every stream topic has
+``wait_for_subscribers`` matched subscriptions; while playing it waits, after every
+``batch`` messages, until every matched subscription has acknowledged all messages
+(``wait_for_all_acked``). The lead of the player over the slowest subscriber is therefore at
+most ``batch`` messages, well inside the publisher's history of 5000, so the reliable writer
+never overwrites an unacknowledged sample. ``rate`` = 1.0 replays in real time (sim time
+follows wall time), 2.0 twice as fast, 0 as fast as the subscribers acknowledge. The node
+exits 0 when every message was published and acknowledged.
+
+Parameters: ``bag``, ``rate``, ``wait_for_subscribers``, ``wait_timeout``, ``batch``,
+``ack_timeout``.
+"""
+
+from __future__ import annotations
+
+import time
+
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rosgraph_msgs.msg import Clock
+
+from rcrid_nodes.bag import bag_info, iter_raw_messages
+from rcrid_nodes.cdr import encode_clock
+from rcrid_nodes.errors import BagError
+from rcrid_nodes.lti import TS_NS
+from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_CLOCK, TOPIC_QOS, message_class
+from rcrid_nodes.rawio import ConfigError, ParamSpec, RigError, StopRequest, declare_checked, node_main
+
+PARAMS = (
+    ParamSpec("bag", "", "bag directory (or .mcap file) to replay"),
+    ParamSpec("rate", 1.0, "replay speed factor; 0 = as fast as subscribers acknowledge", 0.0, 1000.0),
+    ParamSpec("wait_for_subscribers", 1, "matched subscriptions each stream topic needs before "
+              "playing starts", 0, 1000),
+    ParamSpec("wait_timeout", 30.0, "seconds to wait for the subscribers", 0.0, 3600.0),
+    ParamSpec("batch", 500, "messages published between acknowledgment waits", 1, 4000),
+    ParamSpec("ack_timeout", 30.0, "seconds a subscriber may take to acknowledge", 0.1, 3600.0),
+)
+
+
+class PlayerNode(Node):
+    """Publish a bag's serialized messages on their topics, paced and acknowledged."""
+
+    def __init__(self) -> None:
+        super().__init__("player", automatically_declare_parameters_from_overrides=False)
+        self.params = declare_checked(self, PARAMS)
+        bag = self.params["bag"]
+        if not bag:
+            raise ConfigError("player: parameter 'bag' is required (bag directory or .mcap file)")
+        try:
+            self.info = bag_info(bag)
+        except (BagError, OSError) as exc:
+            raise ConfigError(f"player: parameter 'bag' = {bag!r}: {exc}") from exc
+        self.publishers_by_topic: dict[str, Publisher] = {}
+        latched: set[str] = set()
+        for topic, entry in self.info["topics"].items():
+            try:
+                msg_type = message_class(entry["type"])
+            except ValueError as exc:
+                raise ConfigError(f"player: bag {bag}: topic {topic}: {exc}") from exc
+            qos = TOPIC_QOS.get(topic, LATCHED_QOS if entry["type"] == "std_msgs/msg/String"
+                                else EXPERIMENT_QOS)
+            self.publishers_by_topic[topic] = self.create_publisher(msg_type, topic, qos)
+            if qos is LATCHED_QOS:
+                latched.add(topic)
+        self.synth_clock = TOPIC_CLOCK not in self.publishers_by_topic
+        if self.synth_clock:
+            self.publishers_by_topic[TOPIC_CLOCK] = self.create_publisher(Clock, TOPIC_CLOCK, EXPERIMENT_QOS)
+        # latched topics reach late joiners anyway; /clock is for whoever wants sim time
+        self.stream_topics = [t for t in self.publishers_by_topic if t not in latched and t != TOPIC_CLOCK]
+        self.published = 0
+
+    def run(self, stop: StopRequest) -> bool:
+        """Wait for subscribers, replay every message, wait for the last acknowledgments."""
+        if not self.wait_for_subscribers(stop):
+            return False
+        rate, batch = self.params["rate"], self.params["batch"]
+        t_wall0 = time.monotonic()
+        t_log0 = None
+        last_clock = -1
+        in_batch = 0
+        for topic, log_ns, data in iter_raw_messages(self.params["bag"]):
+            if stop.requested:
+                return False
+            if t_log0 is None:
+                t_log0 = log_ns
+            if rate > 0.0:
+                delay = t_wall0 + (log_ns - t_log0) * 1e-9 / rate - time.monotonic()
+                if delay > 0.0005:
+                    time.sleep(delay)
+            if self.synth_clock and log_ns != last_clock and log_ns % TS_NS == 0:
+                self.publishers_by_topic[TOPIC_CLOCK].publish(encode_clock(log_ns // TS_NS))
+                last_clock = log_ns
+            self.publishers_by_topic[topic].publish(data)
+            self.published += 1
+            in_batch += 1
+            if in_batch >= batch:
+                self.wait_acked()
+                in_batch = 0
+        self.wait_acked()
+        elapsed = time.monotonic() - t_wall0
+        span = (self.info["duration_ns"] or 0) * 1e-9
+        self.get_logger().info(
+            f"replayed {self.published} messages of {self.params['bag']} in {elapsed:.2f} s "
+            f"({self.published / max(elapsed, 1e-9):.0f} msg/s, {span / max(elapsed, 1e-9):.2f} x real time)"
+        )
+        print(f"RCRID_PLAYER_DONE {self.published} {elapsed:.3f}", flush=True)
+        return True
+
+    def wait_for_subscribers(self, stop: StopRequest) -> bool:
+        """Block until each stream topic has ``wait_for_subscribers`` matched subscriptions."""
+        need = self.params["wait_for_subscribers"]
+        deadline = time.monotonic() + self.params["wait_timeout"]
+        while True:
+            short = {t: self.publishers_by_topic[t].get_subscription_count() for t in self.stream_topics}
+            short = {t: n for t, n in short.items() if n < need}
+            if not short:
+                return True
+            if stop.requested:
+                return False
+            if time.monotonic() > deadline:
+                raise RigError(
+                    f"player: after {self.params['wait_timeout']} s these topics have fewer than "
+                    f"{need} matched subscriptions (parameter 'wait_for_subscribers'): {short}"
+                )
+            time.sleep(0.02)
+
+    def wait_acked(self) -> None:
+        """Wait until every matched subscription acknowledged everything published."""
+        timeout = Duration(seconds=self.params["ack_timeout"])
+        for topic, pub in self.publishers_by_topic.items():
+            if not pub.wait_for_all_acked(timeout):
+                raise RigError(
+                    f"player: subscribers of {topic} did not acknowledge within "
+                    f"{self.params['ack_timeout']} s (parameter 'ack_timeout') after "
+                    f"{self.published} messages"
+                )
+
+
+def main(args: list[str] | None = None) -> int:
+    """Console script ``player_node``."""
+    return node_main(PlayerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

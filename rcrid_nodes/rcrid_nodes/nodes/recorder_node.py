@@ -1,0 +1,212 @@
+"""Recorder node: every experiment topic, serialized as received, into a rosbag2 MCAP bag.
+
+Subscribes raw (``raw=True``) to ``/stage/y``, ``/stage/u``, ``/excitation/r1``,
+``/excitation/r2``, ``/clock`` with ``EXPERIMENT_QOS`` (reliable, depth 5000: 2 s of lag
+absorbed) and to the latched ``/experiment/plan`` and ``/controller/cexp``; writes with
+:class:`rcrid_nodes.bag.BagWriter` to ``<output_dir>/<bag_name>/``.  The sample index of
+every message is checked, so a dropped, duplicated or reordered sample is counted and
+reported (``/recorder/status``, stdout status line), never silent.  SIGINT / SIGTERM
+finalise the bag (summary, ``metadata.yaml``); chunks are flushed at least every second,
+so a SIGKILL loses at most the last second.
+
+Stdout carries one machine-readable line per status tick for the runner:
+``RCRID_READY {json}`` once, then ``RCRID_STATUS {json}`` (see ``experiment.py``).
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+
+from rcrid_nodes.bag import BagWriter
+from rcrid_nodes.errors import BagError
+from rcrid_nodes.experiment import READY_MARK, STATUS_MARK
+from rcrid_nodes.lti import TS_NS
+from rcrid_nodes.qos import (
+    RECORDED_TOPICS,
+    STATUS_QOS,
+    TOPIC_CEXP,
+    TOPIC_PLAN,
+    TOPIC_QOS,
+    TOPIC_STATUS,
+    message_class,
+)
+from rcrid_nodes.rawio import (
+    ConfigError,
+    ParamSpec,
+    RawLoop,
+    StopRequest,
+    declare_checked,
+    node_main,
+)
+
+PARAMETERS = (
+    ParamSpec("output_dir", "bags", "directory the bag directory is created in"),
+    ParamSpec("bag_name", "", "bag directory name; empty: rcrid_<date>_<time>"),
+    ParamSpec("status_period", 0.5, "period of /recorder/status and of chunk flushes [s]",
+              0.05, 10.0),
+    ParamSpec("poll_period", 0.005, "sleep between batches of messages (DDS queues them; "
+              "fewer wake-ups on the lockstep cores) [s]", 0.0, 0.1),
+    ParamSpec("compression", "zstd", "MCAP chunk compression", choices=("zstd", "lz4", "none")),
+)
+
+_STAMP = struct.Struct("<iI")  # header.stamp (or Clock.clock) right after the encapsulation
+_LATCHED = (TOPIC_PLAN, TOPIC_CEXP)
+
+
+class TopicTally:
+    """Count and index check of one recorded topic."""
+
+    __slots__ = ("count", "last", "faults", "first_fault")
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.last = -1
+        self.faults = 0
+        self.first_fault = ""
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-safe summary."""
+        return {"count": self.count, "last": self.last, "faults": self.faults,
+                "first_fault": self.first_fault}
+
+
+def bag_directory(output_dir: str, bag_name: str) -> Path:
+    """Bag directory ``output_dir/bag_name`` (timestamped name if empty), name checked.
+
+    Raises
+    ------
+    ConfigError
+        If the name is not a plain directory name (no path separators, not ``.``/``..``).
+    """
+    name = bag_name or datetime.now().strftime("rcrid_%Y%m%d_%H%M%S")
+    if "/" in name or "\\" in name or name in (".", "..") or name.startswith("."):
+        raise ConfigError(f"recorder_node: parameter 'bag_name' = {name!r} must be a plain "
+                          "directory name (no '/', not starting with '.')")
+    return Path(output_dir) / name
+
+
+class RecorderNode(Node):
+    """Writes the experiment topics to an MCAP bag and reports what it has."""
+
+    def __init__(self) -> None:
+        super().__init__("recorder_node")
+        p = declare_checked(self, PARAMETERS)
+        self.bag_dir = bag_directory(p["output_dir"], p["bag_name"])
+        qos_names = {t: ("latched" if t in _LATCHED else "experiment") for t in RECORDED_TOPICS}
+        try:
+            self._writer = BagWriter(self.bag_dir, dict(RECORDED_TOPICS), qos_names,
+                                     compression=None if p["compression"] == "none"
+                                     else p["compression"])
+        except (BagError, OSError) as exc:
+            raise ConfigError(f"recorder_node: cannot create bag {self.bag_dir}: {exc}") from exc
+        self._status_period = p["status_period"]
+        self._poll_period = p["poll_period"]
+        self._tally = {topic: TopicTally() for topic in RECORDED_TOPICS}
+        self._status_pub = self.create_publisher(DiagnosticArray, TOPIC_STATUS, STATUS_QOS)
+        self._loop = RawLoop(self)
+        for topic, type_name in RECORDED_TOPICS.items():
+            handler = (self._latched_handler(topic) if topic in _LATCHED
+                       else self._sample_handler(topic))
+            self._loop.subscribe(message_class(type_name), topic, TOPIC_QOS[topic], handler)
+        self._written_since_flush = 0
+        self.get_logger().info(f"recording {len(RECORDED_TOPICS)} topics to {self.bag_dir}")
+
+    def _sample_handler(self, topic: str):  # noqa: ANN202 - closure
+        tally, write, unpack = self._tally[topic], self._writer.write, _STAMP.unpack_from
+
+        def on_sample(raw: bytes) -> None:
+            # log time = the sample's own stamp k*Ts: the bag is in sim time, deterministic
+            sec, nanosec = unpack(raw, 4)
+            t_ns = sec * 1_000_000_000 + nanosec
+            write(topic, t_ns, raw)
+            k, rem = divmod(t_ns, TS_NS)
+            if rem or k != tally.last + 1:
+                tally.faults += 1
+                if not tally.first_fault:
+                    tally.first_fault = (f"sample {k} after {tally.last}" if not rem else
+                                         f"stamp {t_ns} ns off the Ts grid")
+            tally.last = k
+            tally.count += 1
+
+        return on_sample
+
+    def _latched_handler(self, topic: str):  # noqa: ANN202 - closure
+        tally = self._tally[topic]
+
+        def on_latched(raw: bytes) -> None:
+            self._writer.write(topic, 0, raw)  # describes the run: before sample 0
+            tally.count += 1
+            tally.last = 0
+
+        return on_latched
+
+    def status(self, final: bool = False) -> dict[str, object]:
+        """Counts, last index and index faults per topic (the runner's progress source)."""
+        return {"node": self.get_name(), "bag": str(self.bag_dir), "final": final,
+                "time": time.time(),
+                "topics": {t: tally.as_dict() for t, tally in self._tally.items()}}
+
+    def publish_status(self, final: bool = False) -> None:
+        """Publish ``/recorder/status`` and print the status line for the runner."""
+        st = self.status(final)
+        faults = sum(t.faults for t in self._tally.values())
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        values = [KeyValue(key="bag", value=str(self.bag_dir))]
+        for topic, tally in self._tally.items():
+            values += [KeyValue(key=f"{topic} count", value=str(tally.count)),
+                       KeyValue(key=f"{topic} last", value=str(tally.last)),
+                       KeyValue(key=f"{topic} faults", value=str(tally.faults))]
+        msg.status = [DiagnosticStatus(
+            level=DiagnosticStatus.OK if faults == 0 else DiagnosticStatus.ERROR,
+            name="recorder_node", hardware_id="rcrid",
+            message=("finalised" if final else "recording") +
+                    ("" if faults == 0 else f"; {faults} sample index faults"),
+            values=values)]
+        self._status_pub.publish(msg)
+        print(f"{STATUS_MARK} {json.dumps(st)}", flush=True)
+
+    def run(self, stop: StopRequest) -> bool:
+        """Record until SIGINT / SIGTERM, then finalise the bag; True when finalised."""
+        print(f"{READY_MARK} {json.dumps(self.status())}", flush=True)
+        spin_once = self._loop.spin_once
+        next_tick = time.monotonic()
+        written = 0
+        try:
+            while not stop.requested:
+                n = spin_once(0.05)
+                written += n
+                if n and self._poll_period:
+                    time.sleep(self._poll_period)  # the reader queues (depth 5000) meanwhile
+                now = time.monotonic()
+                if now >= next_tick:
+                    next_tick = now + self._status_period
+                    if written:
+                        self._writer.flush()  # a completed chunk survives a SIGKILL
+                        written = 0
+                    self.publish_status()
+            while spin_once(0.0):  # what is already queued still goes in
+                pass
+        finally:
+            self._writer.close()
+            self._loop.close()
+        self.publish_status(final=True)
+        self.get_logger().info(f"bag finalised: {self.bag_dir}")
+        return True
+
+
+def main(args: list[str] | None = None) -> None:
+    """Console script ``recorder_node``."""
+    sys.exit(node_main(RecorderNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,297 @@
+"""Control criterion J(P, C) (1), the bound of Theorem 6, and the worst case J_WC over the set.
+
+- ``J(P, C) = || W T(P, C) V ||_inf`` with ``T = [P; I] (I + C P)^-1 [C, I]`` (2).
+- Over the dual-Youla set (13) the weighted closed loop is affine in ``Du`` (16):
+  ``W T(P(Du), C) V = W T(P^, C) V + [Wy Dc; -Wu Nc] Du (D^^-1 (I + C P^)^-1 [C V2, V1])``;
+  the last factor equals ``Ne~`` when ``[N^; D^]`` is normalised as in (12), and
+  ``[Wy Dc; -Wu Nc]`` is inner for the (Wu, Wy)-normalized RCF (14), so
+  ``J_WC <= J(P^, C) + gamma`` (Theorem 6).
+- ``J_WC(w) = sup_{sigma(Du) <= gamma} sigma_max(A + U Du E)`` is the maximum gain of the
+  LFT ``[0, E; U, A]`` over the ball: a mu problem with two full complex blocks (Du and
+  the performance block), computed exactly by :func:`rcrid_nodes.gain_bounds.sup_gain`.
+
+Systems are python-control systems or callables ``f_hz -> (nf, p, m)``; H-infinity norms
+are taken on a log-spaced grid refined around the largest peaks (the result says how).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+from rcrid_nodes.gain_bounds import sup_gain
+from rcrid_nodes.lti import FS, freqresp
+from rcrid_nodes.model_set import LFT, _check_gamma
+
+__all__ = [
+    "CriterionResult",
+    "PerformanceResult",
+    "criterion",
+    "peak_search",
+    "performance_lft",
+    "worst_case_performance",
+]
+
+#: Default base grid: log-spaced from 0.1 Hz to just below Nyquist.
+F_MIN_HZ: float = 0.1
+F_MAX_HZ: float = 0.4995 * FS
+
+
+def _frf(src, f: np.ndarray) -> np.ndarray:
+    if isinstance(src, control.LBI if hasattr(control, "LBI") else control.LTI):
+        out = freqresp(src, f)
+    elif callable(src):
+        out = np.asarray(src(f), dtype=complex)
+    else:  # a constant matrix
+        out = np.broadcast_to(np.asarray(src, dtype=complex), (f.size,) + np.shape(src))
+    return out
+
+
+@dataclass(frozen=True)
+class CriterionResult:
+    """An H-infinity norm evaluated on a refined grid.
+
+    Attributes
+    ----------
+    value : float
+        Largest value found.
+    f_peak_hz : float
+        Frequency of the largest value.
+    f_hz : numpy.ndarray
+        All frequencies evaluated (sorted).
+    per_frequency : numpy.ndarray
+        The function on ``f_hz``.
+    n_base : int
+        Size of the log-spaced base grid.
+    n_refined : int
+        Frequencies added by the peak refinement.
+    """
+
+    value: float
+    f_peak_hz: float
+    f_hz: np.ndarray
+    per_frequency: np.ndarray
+    n_base: int
+    n_refined: int
+
+    @property
+    def grid(self) -> str:
+        """How the number was obtained."""
+        return (f"{self.n_base} log-spaced lines {self.f_hz[0]:.3g}-{self.f_hz[-1]:.5g} Hz "
+                f"+ {self.n_refined} refined near peaks (peak at {self.f_peak_hz:.6g} Hz)")
+
+
+def peak_search(
+    fun: Callable[[np.ndarray], np.ndarray],
+    f_hz: np.ndarray | None = None,
+    n_base: int = 2000,
+    n_peaks: int = 6,
+    rounds: int = 4,
+    points: int = 16,
+) -> CriterionResult:
+    """Maximum of a nonnegative function of frequency on a log grid refined near peaks.
+
+    Parameters
+    ----------
+    fun : callable
+        ``f_hz (n,) -> (n,)`` values.
+    f_hz : numpy.ndarray, optional
+        Base grid (default: ``n_base`` log-spaced lines from 0.1 Hz to 0.4995 fs).
+    n_base : int
+        Size of the default base grid.
+    n_peaks : int
+        Local maxima refined per round.
+    rounds : int
+        Refinement rounds; each places ``points`` lines between the neighbours of a peak.
+    points : int
+        Lines per peak per round.
+
+    Returns
+    -------
+    CriterionResult
+        The maximum and the grid used.
+    """
+    f = np.sort(np.asarray(f_hz, float)) if f_hz is not None else np.geomspace(
+        F_MIN_HZ, F_MAX_HZ, n_base)
+    vals = np.asarray(fun(f), float)
+    base = f.size
+    for _ in range(rounds):
+        inner = (vals[1:-1] >= vals[:-2]) & (vals[1:-1] >= vals[2:])
+        peaks = np.flatnonzero(inner) + 1
+        if vals[0] >= vals[1]:
+            peaks = np.append(peaks, 0)
+        if vals[-1] >= vals[-2]:
+            peaks = np.append(peaks, f.size - 1)
+        peaks = peaks[np.argsort(vals[peaks])[::-1][:n_peaks]]
+        new = []
+        for k in peaks:
+            lo, hi = f[max(k - 1, 0)], f[min(k + 1, f.size - 1)]
+            if hi > lo:
+                new.append(np.geomspace(lo, hi, points + 2)[1:-1])
+        if not new:
+            break
+        fn = np.setdiff1d(np.concatenate(new), f)
+        if fn.size == 0:
+            break
+        f = np.concatenate([f, fn])
+        vals = np.concatenate([vals, np.asarray(fun(fn), float)])
+        order = np.argsort(f)
+        f, vals = f[order], vals[order]
+    k = int(np.argmax(vals))
+    return CriterionResult(float(vals[k]), float(f[k]), f, vals, base, f.size - base)
+
+
+def _weighted_closed_loop(P: np.ndarray, C: np.ndarray, Wy, Wu, V2, V1) -> np.ndarray:
+    """``W T(P, C) V`` per line, ``T = [P; I] (I + C P)^-1 [C, I]`` (2)."""
+    nf, ny, nu = P.shape
+    S = np.linalg.inv(np.eye(nu) + C @ P)  # (I + C P)^-1
+    left = np.concatenate([Wy @ P @ S, Wu @ S], 1)
+    right = np.concatenate([C @ V2, V1], 2)
+    return left @ right
+
+
+def criterion(P, C, weights, f_hz: np.ndarray | None = None, **search) -> CriterionResult:
+    """Control criterion ``J(P, C) = || W T(P, C) V ||_inf`` (1).
+
+    Parameters
+    ----------
+    P, C : StateSpace or callable
+        Plant (a model, or the truth) and controller.
+    weights : object
+        With attributes ``Wy``, ``Wu``, ``V2``, ``V1`` (e.g. ``rcrid_nodes.weights.Weights``),
+        each a system or callable.
+    f_hz : numpy.ndarray, optional
+        Base grid (see :func:`peak_search`).
+    **search
+        Passed to :func:`peak_search`.
+
+    Returns
+    -------
+    CriterionResult
+        ``J`` and the grid it was found on.
+    """
+
+    def fun(f: np.ndarray) -> np.ndarray:
+        G = _weighted_closed_loop(_frf(P, f), _frf(C, f), _frf(weights.Wy, f),
+                                  _frf(weights.Wu, f), _frf(weights.V2, f), _frf(weights.V1, f))
+        return np.linalg.svd(G, compute_uv=False)[:, 0]
+
+    return peak_search(fun, f_hz, **search)
+
+
+def performance_lft(N_hat, D_hat, Nc, Dc, C, weights, f_hz: np.ndarray) -> LFT:
+    """LFT ``[0, E; U, A]`` of the weighted closed loop over the set, eq. (16).
+
+    Parameters
+    ----------
+    N_hat, D_hat, Nc, Dc : StateSpace or callable
+        Nominal-model and controller factors (13).
+    C : StateSpace or callable
+        Cexp.
+    weights : object
+        ``Wy``, ``Wu``, ``V2``, ``V1``.
+    f_hz : numpy.ndarray
+        Lines.
+
+    Returns
+    -------
+    LFT
+        ``A = W T(P^, C) V``, ``U = [Wy Dc; -Wu Nc]``,
+        ``E = D^^-1 (I + C P^)^-1 [C V2, V1]`` (``= Ne~`` for (12)-normalised factors), so
+        that ``W T(P(Du), C) V = A + U Du E``.
+    """
+    f = np.atleast_1d(np.asarray(f_hz, float))
+    Nh, Dh, nc, dc, Cf = (_frf(x, f) for x in (N_hat, D_hat, Nc, Dc, C))
+    Wy, Wu, V2, V1 = (_frf(getattr(weights, n), f) for n in ("Wy", "Wu", "V2", "V1"))
+    P_hat = Nh @ np.linalg.inv(Dh)
+    A = _weighted_closed_loop(P_hat, Cf, Wy, Wu, V2, V1)
+    nu = Dh.shape[1]
+    S = np.linalg.inv(np.eye(nu) + Cf @ P_hat)
+    E = np.linalg.solve(Dh, S @ np.concatenate([Cf @ V2, V1], 2))
+    U = np.concatenate([Wy @ dc, -(Wu @ nc)], 1)
+    ny = Nh.shape[1]
+    return LFT(np.zeros((f.size, nu, ny)), E, U, A, f)
+
+
+@dataclass(frozen=True)
+class PerformanceResult:
+    """Nominal, bound and worst-case performance of the model set.
+
+    Attributes
+    ----------
+    gamma : float
+        Uncertainty bound.
+    j_nominal : CriterionResult
+        ``J(P^, Cexp)``.
+    j_worst_case : CriterionResult
+        ``J_WC(P, Cexp)`` (exact mu, two full blocks), per line on its refined grid.
+    bound : float
+        ``J(P^, Cexp) + gamma`` (Theorem 6).
+    max_inner_defect : float
+        ``max | sigma(U) - 1 |`` and ``| sigma(E) - 1 |`` over the grid: 0 (to rounding)
+        when (12) and (14) hold, which Theorem 6 assumes.
+    du_worst : numpy.ndarray
+        ``(ny, nu)`` worst-case perturbation at the peak of ``J_WC``.
+    """
+
+    gamma: float
+    j_nominal: CriterionResult
+    j_worst_case: CriterionResult
+    bound: float
+    max_inner_defect: float
+    du_worst: np.ndarray
+
+
+def worst_case_performance(
+    N_hat, D_hat, Nc, Dc, C, weights, gamma: float, f_hz: np.ndarray | None = None, **search
+) -> PerformanceResult:
+    """``J(P^, Cexp)``, the bound ``J(P^, Cexp) + gamma`` and the exact ``J_WC`` (Theorem 6).
+
+    Parameters
+    ----------
+    N_hat, D_hat, Nc, Dc : StateSpace or callable
+        Nominal-model factors (12) and (Wu, Wy)-normalized controller factors (14).
+    C : StateSpace or callable
+        Cexp.
+    weights : object
+        ``Wy``, ``Wu``, ``V2``, ``V1``.
+    gamma : float
+        ``||Du||_inf <= gamma``.
+    f_hz : numpy.ndarray, optional
+        Base grid.
+    **search
+        Passed to :func:`peak_search`.
+
+    Returns
+    -------
+    PerformanceResult
+        The three numbers with their grids.
+
+    Notes
+    -----
+    ``J_WC(w) = max_{sigma(Du) <= gamma} sigma_max(A + U Du E)`` by
+    :func:`rcrid_nodes.gain_bounds.sup_gain` on :func:`performance_lft` (the main-loop
+    theorem turns it into mu with blocks ``Du`` and a full performance block).
+    """
+    gamma = _check_gamma(gamma)
+    defect = [0.0]
+
+    def nominal(f: np.ndarray) -> np.ndarray:
+        lft = performance_lft(N_hat, D_hat, Nc, Dc, C, weights, f)
+        return np.linalg.svd(lft.h22, compute_uv=False)[:, 0]
+
+    def worst(f: np.ndarray) -> np.ndarray:
+        lft = performance_lft(N_hat, D_hat, Nc, Dc, C, weights, f)
+        su = np.linalg.svd(lft.h21, compute_uv=False)
+        se = np.linalg.svd(lft.h12, compute_uv=False)
+        defect[0] = max(defect[0], float(np.max(np.abs(su - 1))), float(np.max(np.abs(se - 1))))
+        return sup_gain(lft, gamma).beta
+
+    jn = peak_search(nominal, f_hz, **search)
+    jw = peak_search(worst, f_hz, **search)
+    lft = performance_lft(N_hat, D_hat, Nc, Dc, C, weights, np.array([jw.f_peak_hz]))
+    du = sup_gain(lft, gamma).du[0]
+    return PerformanceResult(gamma, jn, jw, jn.value + gamma, defect[0], du)

@@ -1,0 +1,423 @@
+"""Weighting filters of the control criterion (1): ``W = diag(Wy, Wu)``, ``V = diag(V2, V1)``.
+
+The criterion ``J(P, C) = || W T(P, C) V ||_inf`` (paper (1)) needs four bistable weights
+(stable, biproper, stable inverse). The default is the loop-shaping choice of BRIEF
+section 1::
+
+    Wy = W2,  Wu = W1^-1,  V2 = W2^-1,  V1 = W1,   J = || T(W2 P W1, W1^-1 C W2^-1) ||_inf
+
+with ``W2`` a constant output scaling and ``W1`` a per-axis shaping filter designed from
+engineering data only (nominal moving mass 20 kg, *not* the simulated truth) so that the
+shaped plant ``W2 P W1`` crosses over at the 90 Hz target bandwidth (paper Section V-A).
+
+Per axis, in continuous time and then Tustin-discretised (prewarped at the crossover)::
+
+    W1(s) = K * (s + 2 pi f_bz) / (s + 2 pi f_bp) * (s / (2 pi f_lz) + 1) / (s / (2 pi f_lp) + 1)
+
+a low-frequency boost (a bistable stand-in for an integrator: gain ``f_bz / f_bp`` at DC)
+and a lead around the crossover; ``K`` makes ``|W2 P_nom W1| = 1`` at the crossover with
+``P_nom`` the ZOH of ``1 / (m s^2)``. Tustin maps stable poles and zeros of a biproper filter
+to stable poles and zeros, so the discrete weights stay bistable.
+
+Weights are configured in ``config/weights.yaml`` (format documented there and in
+:func:`weights_from_dict`); the defaults below are the same numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import control
+import numpy as np
+
+from rcrid_nodes.errors import RcridError
+from rcrid_nodes.lti import TS
+
+#: Default loop-shaping design (identical to ``config/weights.yaml``).
+DEFAULT_LOOP_SHAPING: dict[str, Any] = {
+    "mass_kg": [20.0, 20.0],
+    "crossover_hz": 90.0,
+    "output_scale": 1.0e6,
+    "boost": {"zero_hz": 9.0, "pole_hz": 0.9},
+    "lead": {"zero_hz": 30.0, "pole_hz": 270.0},
+}
+
+#: Names of the four weights, in the order ``Wy, Wu, V2, V1``.
+WEIGHT_NAMES: tuple[str, ...] = ("Wy", "Wu", "V2", "V1")
+
+_STABILITY_MARGIN = 1e-9  # a pole or zero with |z| >= 1 - margin is not accepted
+
+
+class WeightError(RcridError):
+    """A weighting filter is not bistable, has the wrong size, or its description is bad."""
+
+
+def check_bistable(sys: control.StateSpace, name: str, size: int = 2) -> None:
+    """Raise unless ``sys`` is a discrete, stable, biproper system with a stable inverse.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Candidate weighting filter (square, ``dt = TS``).
+    name : str
+        Name used in the error message (``"Wy"``, ``"V1"``, ...).
+    size : int
+        Required number of inputs and outputs.
+
+    Raises
+    ------
+    WeightError
+        Naming the weight and which of the conditions (discrete with ``dt = TS``, size,
+        stable, biproper, stable inverse) fails, with the offending pole or zero.
+
+    Notes
+    -----
+    Bistability is required by the criterion (1) of the paper: ``W`` and ``V`` must be
+    units of RH-infinity so that ``J`` and the coprime factorizations of Theorem 3 and
+    Definition 5 are well defined. The test is on the realization: the poles are the
+    eigenvalues of ``A``, the zeros those of ``A - B D^-1 C``.
+    """
+    if not isinstance(sys, control.StateSpace):
+        raise WeightError(f"weight {name}: must be a control.StateSpace, got {type(sys).__name__}")
+    if not control.isdtime(sys, strict=True) or sys.dt is True or not np.isclose(
+        float(sys.dt), TS, rtol=1e-12, atol=0.0
+    ):
+        raise WeightError(f"weight {name}: must be discrete-time with dt = {TS}, got dt = {sys.dt}")
+    if sys.ninputs != size or sys.noutputs != size:
+        raise WeightError(
+            f"weight {name}: must be {size}x{size}, got {sys.noutputs}x{sys.ninputs}"
+        )
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    if not all(np.all(np.isfinite(m)) for m in (A, B, C, D)):
+        raise WeightError(f"weight {name}: realization has non-finite entries")
+    if A.size:
+        poles = np.linalg.eigvals(A)
+        worst = poles[np.argmax(np.abs(poles))]
+        if abs(worst) >= 1.0 - _STABILITY_MARGIN:
+            raise WeightError(
+                f"weight {name}: not bistable, unstable pole at z = {worst:.6g} (|z| = {abs(worst):.6g})"
+            )
+    if np.linalg.cond(D) > 1e12:
+        raise WeightError(f"weight {name}: not bistable, not biproper (D is singular, cond = "
+                          f"{np.linalg.cond(D):.3g})")
+    if A.size:
+        zeros = np.linalg.eigvals(A - B @ np.linalg.solve(D, C))
+        worst = zeros[np.argmax(np.abs(zeros))]
+        if abs(worst) >= 1.0 - _STABILITY_MARGIN:
+            raise WeightError(
+                f"weight {name}: not bistable, inverse unstable: zero at z = {worst:.6g} "
+                f"(|z| = {abs(worst):.6g})"
+            )
+
+
+def inverse(sys: control.StateSpace) -> control.StateSpace:
+    """Inverse of a biproper system: ``[A - B D^-1 C, B D^-1; -D^-1 C, D^-1]``.
+
+    Parameters
+    ----------
+    sys : control.StateSpace
+        Square system with invertible ``D``.
+
+    Returns
+    -------
+    control.StateSpace
+        ``sys^-1`` with the same number of states and the same ``dt``.
+    """
+    A, B, C, D = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
+    Di = np.linalg.inv(D)
+    return control.ss(A - B @ Di @ C, B @ Di, -Di @ C, Di, sys.dt)
+
+
+@dataclass(frozen=True)
+class Weights:
+    """The four bistable weights of criterion (1), 2x2 discrete state-space systems.
+
+    Attributes
+    ----------
+    Wy, Wu : control.StateSpace
+        Output weights, ``W = diag(Wy, Wu)`` acting on ``[y; u]``.
+    V2, V1 : control.StateSpace
+        Input weights, ``V = diag(V2, V1)`` acting on ``[r2; r1]``.
+
+    Raises
+    ------
+    WeightError
+        On construction, if any weight is not bistable (the message names it).
+    """
+
+    Wy: control.StateSpace
+    Wu: control.StateSpace
+    V2: control.StateSpace
+    V1: control.StateSpace
+
+    def __post_init__(self) -> None:
+        for name in WEIGHT_NAMES:
+            check_bistable(getattr(self, name), name)
+
+    @property
+    def W(self) -> control.StateSpace:
+        """Output weight ``W = diag(Wy, Wu)`` (4x4)."""
+        return control.append(self.Wy, self.Wu)
+
+    @property
+    def V(self) -> control.StateSpace:
+        """Input weight ``V = diag(V2, V1)`` (4x4)."""
+        return control.append(self.V2, self.V1)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> Weights:
+        """Weights from a YAML file in the format of ``config/weights.yaml``.
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            YAML file.
+
+        Returns
+        -------
+        Weights
+            The validated weights.
+
+        Raises
+        ------
+        WeightError
+            If the file is missing, is not valid YAML, or describes a bad weight.
+        """
+        import yaml
+
+        p = Path(path)
+        if not p.is_file():
+            raise WeightError(f"weights file {p} does not exist")
+        try:
+            d = yaml.safe_load(p.read_text())
+        except yaml.YAMLError as exc:
+            raise WeightError(f"weights file {p}: not valid YAML ({exc})") from exc
+        try:
+            return weights_from_dict(d)
+        except WeightError as exc:
+            raise WeightError(f"weights file {p}: {exc}") from exc
+
+
+def _number(d: Mapping[str, Any], key: str, where: str) -> float:
+    if key not in d:
+        raise WeightError(f"{where}: missing key {key!r}")
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
+        raise WeightError(f"{where}.{key}: must be a positive finite number, got {v!r}")
+    return float(v)
+
+
+def _nominal_rigid_body(mass: float) -> control.StateSpace:
+    """ZOH discretisation of ``1 / (m s^2)``: the engineering model the weights are shaped on."""
+    g = control.ss([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0 / mass]], [[1.0, 0.0]], [[0.0]])
+    return control.c2d(g, TS, method="zoh")
+
+
+def _response(sys: control.StateSpace, f_hz: float) -> complex:
+    from rcrid_nodes.lti import freqresp
+
+    return complex(freqresp(sys, [f_hz])[0, 0, 0])
+
+
+def shaping_filter(
+    mass_kg: float,
+    crossover_hz: float,
+    output_scale: float,
+    boost: tuple[float, float],
+    lead: tuple[float, float],
+) -> control.StateSpace:
+    """One axis of ``W1``: boost and lead, gain set for crossover of ``W2 P_nom W1``.
+
+    Parameters
+    ----------
+    mass_kg : float
+        Nominal moving mass of the axis [kg] (engineering data).
+    crossover_hz : float
+        Target crossover of the shaped loop ``W2 P W1`` [Hz] (paper: 90 Hz).
+    output_scale : float
+        Constant ``W2`` of the axis [1/m].
+    boost : tuple of float
+        ``(zero_hz, pole_hz)`` of the low-frequency boost, ``pole_hz < zero_hz``.
+    lead : tuple of float
+        ``(zero_hz, pole_hz)`` of the lead, ``zero_hz < crossover_hz < pole_hz``.
+
+    Returns
+    -------
+    control.StateSpace
+        SISO discrete bistable filter (2 states), Tustin prewarped at the crossover.
+
+    Raises
+    ------
+    WeightError
+        If the corner frequencies are out of order or above the Nyquist frequency.
+    """
+    nyq = 0.5 / TS
+    bz, bp = boost
+    lz, lp = lead
+    if not (0 < bp < bz and 0 < lz < crossover_hz < lp < nyq):
+        raise WeightError(
+            "weight W1: need 0 < boost.pole_hz < boost.zero_hz and "
+            f"0 < lead.zero_hz < crossover_hz < lead.pole_hz < {nyq} Hz; got boost "
+            f"({bz}, {bp}), lead ({lz}, {lp}), crossover {crossover_hz}"
+        )
+    s = control.tf("s")
+    w = 2 * np.pi
+    shape = (s + w * bz) / (s + w * bp) * (s / (w * lz) + 1) / (s / (w * lp) + 1)
+    wc = w * crossover_hz
+    shape_d = control.c2d(control.ss(shape), TS, method="tustin", prewarp_frequency=wc)
+    loop = output_scale * _response(_nominal_rigid_body(mass_kg), crossover_hz)
+    k = 1.0 / abs(loop * _response(shape_d, crossover_hz))
+    return control.ss(shape_d.A, shape_d.B, shape_d.C * k, shape_d.D * k, TS)
+
+
+def _diag(systems: Sequence[control.StateSpace]) -> control.StateSpace:
+    out = systems[0]
+    for s in systems[1:]:
+        out = control.append(out, s)
+    return control.ss(out.A, out.B, out.C, out.D, TS)
+
+
+def loop_shaping_weights(W1: control.StateSpace, W2: control.StateSpace) -> Weights:
+    """Loop-shaping weights ``Wy = W2, Wu = W1^-1, V2 = W2^-1, V1 = W1`` (BRIEF section 1).
+
+    Parameters
+    ----------
+    W1 : control.StateSpace
+        2x2 bistable input shaping filter.
+    W2 : control.StateSpace
+        2x2 bistable output shaping filter.
+
+    Returns
+    -------
+    Weights
+        With ``J(P, C) = || T(W2 P W1, W1^-1 C W2^-1) ||_inf`` (criterion (1)).
+
+    Raises
+    ------
+    WeightError
+        If ``W1`` or ``W2`` is not bistable.
+    """
+    check_bistable(W1, "W1")
+    check_bistable(W2, "W2")
+    return Weights(Wy=W2, Wu=inverse(W1), V2=inverse(W2), V1=W1)
+
+
+def _explicit_weight(spec: Any, name: str) -> control.StateSpace:
+    where = f"weights.explicit.{name}"
+    if not isinstance(spec, Mapping):
+        raise WeightError(f"{where}: must be a mapping")
+    if "diag" in spec:
+        axes = spec["diag"]
+        if not isinstance(axes, list) or len(axes) != 2:
+            raise WeightError(f"{where}.diag: must list one zpk entry per axis (2)")
+        blocks = []
+        for i, ax in enumerate(axes):
+            w = f"{where}.diag[{i}]"
+            if not isinstance(ax, Mapping) or "gain" not in ax:
+                raise WeightError(f"{w}: needs keys zeros_hz, poles_hz, gain")
+            zeros = [-2 * np.pi * float(f) for f in ax.get("zeros_hz", [])]
+            poles = [-2 * np.pi * float(f) for f in ax.get("poles_hz", [])]
+            if len(zeros) != len(poles):
+                raise WeightError(f"weight {name}: not bistable, axis {i} is not biproper "
+                                  f"({len(zeros)} zeros, {len(poles)} poles)")
+            g = float(ax["gain"])
+            if not poles:
+                blocks.append(control.ss([], [], [], [[g]], TS))
+                continue
+            # gain is the high-frequency (s -> inf) gain of the continuous filter
+            tf = control.zpk(zeros, poles, g)
+            blocks.append(control.ss(control.c2d(control.ss(tf), TS, method="tustin")))
+        return _diag(blocks)
+    keys = ("A", "B", "C", "D")
+    if not all(k in spec for k in keys):
+        raise WeightError(f"{where}: needs either 'diag' or all of {keys}")
+    try:
+        D = np.array(spec["D"], dtype=float)
+        n = len(spec["A"])
+        A = np.array(spec["A"], dtype=float).reshape(n, n)
+        B = np.array(spec["B"], dtype=float).reshape(n, D.shape[1])
+        C = np.array(spec["C"], dtype=float).reshape(D.shape[0], n)
+    except (TypeError, ValueError) as exc:
+        raise WeightError(f"{where}: matrices are not consistent numeric arrays ({exc})") from exc
+    return control.ss(A, B, C, D, TS)
+
+
+def weights_from_dict(d: Any) -> Weights:
+    """Weights from a mapping (the content of ``config/weights.yaml``).
+
+    Parameters
+    ----------
+    d : dict
+        Either ``{"loop_shaping": {mass_kg, crossover_hz, output_scale, boost, lead}}``
+        (missing keys take :data:`DEFAULT_LOOP_SHAPING`) or ``{"explicit": {"Wy": ..., "Wu":
+        ..., "V2": ..., "V1": ...}}`` with each weight either ``{"diag": [zpk, zpk]}``
+        (continuous ``zeros_hz``, ``poles_hz`` as positive corner frequencies of stable
+        real roots, high-frequency ``gain``; Tustin-discretised) or a discrete realization
+        ``{"A", "B", "C", "D"}`` at ``dt = TS``.
+
+    Returns
+    -------
+    Weights
+        Validated weights.
+
+    Raises
+    ------
+    WeightError
+        Bad layout, bad numbers, or a weight that is not bistable (named).
+    """
+    if not isinstance(d, Mapping) or len(set(d) & {"loop_shaping", "explicit"}) != 1:
+        raise WeightError("weights: need exactly one top-level key, 'loop_shaping' or 'explicit'")
+    unknown = sorted(set(d) - {"loop_shaping", "explicit", "description"})
+    if unknown:
+        raise WeightError(f"weights: unknown top-level keys {unknown}")
+    if "explicit" in d:
+        spec = d["explicit"]
+        if not isinstance(spec, Mapping) or set(spec) != set(WEIGHT_NAMES):
+            raise WeightError(f"weights.explicit: must define exactly {list(WEIGHT_NAMES)}")
+        return Weights(**{n: _explicit_weight(spec[n], n) for n in WEIGHT_NAMES})
+    ls = dict(DEFAULT_LOOP_SHAPING)
+    given = d["loop_shaping"] or {}
+    if not isinstance(given, Mapping):
+        raise WeightError("weights.loop_shaping: must be a mapping")
+    unknown = sorted(set(given) - set(DEFAULT_LOOP_SHAPING))
+    if unknown:
+        raise WeightError(f"weights.loop_shaping: unknown keys {unknown}; "
+                          f"allowed {sorted(DEFAULT_LOOP_SHAPING)}")
+    ls.update(given)
+    where = "weights.loop_shaping"
+    mass = ls["mass_kg"]
+    masses = [mass, mass] if isinstance(mass, (int, float)) else list(mass)
+    if len(masses) != 2:
+        raise WeightError(f"{where}.mass_kg: one number or one per axis (2), got {mass!r}")
+    for i, m in enumerate(masses):
+        _number({"mass_kg": m}, "mass_kg", f"{where}[{i}]")
+    fc = _number(ls, "crossover_hz", where)
+    scale = _number(ls, "output_scale", where)
+    boost = (_number(ls["boost"], "zero_hz", f"{where}.boost"),
+             _number(ls["boost"], "pole_hz", f"{where}.boost"))
+    lead = (_number(ls["lead"], "zero_hz", f"{where}.lead"),
+            _number(ls["lead"], "pole_hz", f"{where}.lead"))
+    W1 = _diag([shaping_filter(float(m), fc, scale, boost, lead) for m in masses])
+    W2 = control.ss([], [], [], scale * np.eye(2), TS)
+    return loop_shaping_weights(W1, W2)
+
+
+def default_weights() -> Weights:
+    """The default loop-shaping weights (90 Hz crossover of ``W2 P_nom W1``, 20 kg per axis).
+
+    Returns
+    -------
+    Weights
+        ``weights_from_dict({"loop_shaping": DEFAULT_LOOP_SHAPING})``; the same numbers as
+        ``config/weights.yaml``.
+
+    Examples
+    --------
+    >>> w = default_weights()
+    >>> w.V1.ninputs, w.Wy.nstates
+    (2, 0)
+    """
+    return weights_from_dict({"loop_shaping": DEFAULT_LOOP_SHAPING})

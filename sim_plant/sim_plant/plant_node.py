@@ -1,0 +1,157 @@
+"""Lockstep plant node: the simulated wafer stage on the ROS graph.
+
+Publishes ``y[k]`` on ``/stage/y`` and ``/clock`` (sim time ``k * Ts``), waits for ``u[k]`` on
+``/stage/u`` and only then steps the plant to ``k + 1`` (docs/design.md, "Lockstep
+protocol").  The condition schedule and the number of samples come from the latched
+``/experiment/plan``.  Exits 0 after the last sample, 1 on a lockstep fault (late,
+duplicated or missing ``u``), 2 on a bad parameter.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+import numpy as np
+from geometry_msgs.msg import PointStamped, Vector3Stamped
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+
+from rcrid_nodes.cdr import decode_string, decode_xy_stamped, encode_clock, encode_xy_stamped
+from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_CLOCK, TOPIC_PLAN, TOPIC_U, TOPIC_Y
+from rcrid_nodes.rawio import (
+    ConfigError,
+    ParamSpec,
+    RawLoop,
+    RigError,
+    StopRequest,
+    declare_checked,
+    node_main,
+    wait_until,
+)
+from sim_plant.model import NoiseConfig, PlantSimulator
+
+PARAMETERS = (
+    ParamSpec("measurement_std", 2e-9, "std of the white measurement noise on y [m]", 0.0, 1e-3),
+    ParamSpec("disturbance_std", 0.02, "std of the white input force disturbance [N]", 0.0, 100.0),
+    ParamSpec("seed", 0, "seed of the noise streams", 0, 2**31 - 1),
+    ParamSpec("min_subscribers", 3, "matched /stage/y subscriptions before y[0] is sent", 0, 64),
+    ParamSpec("stall_timeout", 10.0, "max wait for u[k] before giving up [s]", 0.1, 3600.0),
+    ParamSpec("start_timeout", 60.0, "max wait for the plan and the subscribers [s]", 0.1, 3600.0),
+)
+
+
+class PlantNode(Node):
+    """Wafer-stage plant stepping once per received ``u[k]``."""
+
+    def __init__(self) -> None:
+        super().__init__("plant_node")
+        p = declare_checked(self, PARAMETERS)
+        try:
+            self._noise = NoiseConfig(p["measurement_std"], p["disturbance_std"], p["seed"])
+        except ValueError as exc:
+            raise ConfigError(f"plant_node: {exc}") from exc
+        self._min_subscribers = p["min_subscribers"]
+        self._stall_timeout = p["stall_timeout"]
+        self._start_timeout = p["start_timeout"]
+        self._y_pub = self.create_publisher(PointStamped, TOPIC_Y, EXPERIMENT_QOS)
+        self._clock_pub = self.create_publisher(Clock, TOPIC_CLOCK, EXPERIMENT_QOS)
+        self._loop = RawLoop(self)
+        self._loop.subscribe(String, TOPIC_PLAN, LATCHED_QOS, self.on_plan)
+        self._u_sub = self._loop.subscribe(Vector3Stamped, TOPIC_U, EXPERIMENT_QOS, self.on_u)
+        self._schedule: list[tuple[int, str]] | None = None
+        self._total = 0
+        self._k = 0
+        self._u: tuple[float, float] | None = None
+
+    def on_plan(self, raw: bytes) -> None:
+        """Take the condition schedule and sample count from the resolved plan JSON."""
+        try:
+            plan = json.loads(decode_string(raw))
+            schedule = [(int(s), str(c)) for s, c in plan["conditions"]]
+            total = int(plan["total_samples"])
+        except (ValueError, KeyError, TypeError) as exc:
+            raise RigError(f"plant_node: {TOPIC_PLAN} is not a resolved plan: {exc}") from exc
+        if self._schedule is not None and (schedule, total) != (self._schedule, self._total):
+            raise RigError(f"plant_node: {TOPIC_PLAN} changed during the experiment")
+        self._schedule, self._total = schedule, total
+
+    def on_u(self, raw: bytes) -> None:
+        """Accept ``u[k]`` for the sample being waited on; anything else is a fault."""
+        k, ux, uy = decode_xy_stamped(raw)
+        if k != self._k or self._u is not None:
+            what = "duplicate or late" if k < self._k or self._u is not None else "early"
+            raise RigError(
+                f"plant_node: {TOPIC_U} delivered sample {k} ({what}) while waiting for "
+                f"u[{self._k}]"
+            )
+        self._u = (ux, uy)
+
+    def _ready(self) -> bool:
+        return (
+            self._schedule is not None
+            and self._y_pub.get_subscription_count() >= self._min_subscribers
+            and self._u_sub.get_publisher_count() >= 1
+        )
+
+    def run(self, stop: StopRequest) -> bool:
+        """Wait for the plan and the subscribers, then run the lockstep loop to the end.
+
+        Returns
+        -------
+        bool
+            True when every sample of the plan was simulated.
+        """
+        if not wait_until(self._loop, self._ready, self._start_timeout, stop):
+            if stop.requested:
+                return False
+            raise RigError(
+                f"plant_node: not ready after {self._start_timeout} s: plan received = "
+                f"{self._schedule is not None}, {TOPIC_Y} subscribers = "
+                f"{self._y_pub.get_subscription_count()} (need {self._min_subscribers}), "
+                f"{TOPIC_U} publishers = {self._u_sub.get_publisher_count()} (need 1)"
+            )
+        try:
+            sim = PlantSimulator(self._schedule, self._noise)
+        except ValueError as exc:
+            raise ConfigError(f"plant_node: plan from {TOPIC_PLAN} rejected: {exc}") from exc
+        self.get_logger().info(f"lockstep start: {self._total} samples, {self._schedule}")
+        publish_y, publish_clock = self._y_pub.publish, self._clock_pub.publish
+        spin_once, stall = self._loop.spin_once, self._stall_timeout
+        for k in range(self._total):
+            self._k, self._u = k, None
+            y = sim.output()
+            publish_y(encode_xy_stamped(k, float(y[0]), float(y[1])))
+            publish_clock(encode_clock(k))
+            t_wait = None
+            while self._u is None:
+                if spin_once(0.05) == 0:
+                    now = time.monotonic()
+                    t_wait = t_wait or now
+                    if stop.requested:
+                        self.get_logger().warning(f"interrupted at sample {k} of {self._total}")
+                        return False
+                    if now - t_wait > stall:
+                        raise RigError(
+                            f"plant_node: stall: no u[{k}] on {TOPIC_U} for {stall} s "
+                            f"(controller_node not answering)"
+                        )
+            sim.step(np.array(self._u))
+        publish_clock(encode_clock(self._total))
+        for pub in (self._y_pub, self._clock_pub):
+            if not pub.wait_for_all_acked(Duration(seconds=stall)):
+                raise RigError(f"plant_node: {pub.topic_name} not acknowledged within {stall} s")
+        self.get_logger().info(f"done: {self._total} samples")
+        return True
+
+
+def main(args: list[str] | None = None) -> None:
+    """Console script ``plant_node``."""
+    sys.exit(node_main(PlantNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,155 @@
+"""Player node: a bag replayed to a subscriber process arrives whole, in order, bytes equal."""
+
+from __future__ import annotations
+
+import pickle
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rcrid_nodes.bag import BagWriter, iter_raw_messages
+from rcrid_nodes.cdr import encode_clock, encode_string, encode_xy_stamped
+from rcrid_nodes.lti import TS_NS
+from rcrid_nodes.qos import RECORDED_TOPICS
+
+VENV_BIN = Path(sys.executable).parent
+
+#: Subscriber process: raw subscriptions to every recorded topic with the rig's QoS; pickles
+#: [(topic, bytes), ...] in arrival order once ``expected`` messages arrived (or on timeout).
+SUBSCRIBER = r"""
+import pickle, sys, time
+import rclpy
+from rcrid_nodes.qos import RECORDED_TOPICS, TOPIC_QOS, message_class
+from rcrid_nodes.rawio import RawLoop
+out, expected, timeout = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+rclpy.init()
+node = rclpy.create_node("test_subscriber")
+loop = RawLoop(node)
+got = []
+for topic, type_name in RECORDED_TOPICS.items():
+    loop.subscribe(message_class(type_name), topic, TOPIC_QOS[topic],
+                   lambda b, t=topic: got.append((t, bytes(b))))
+print("READY", flush=True)
+deadline = time.monotonic() + timeout
+while len(got) < expected and time.monotonic() < deadline:
+    loop.spin_once(0.05)
+# a short grace period: anything beyond `expected` would be a duplicate
+end = time.monotonic() + 0.3
+while time.monotonic() < end:
+    loop.spin_once(0.05)
+with open(out, "wb") as fh:
+    pickle.dump(got, fh)
+loop.close(); node.destroy_node(); rclpy.try_shutdown()
+"""
+
+
+def write_small_bag(bag_dir: Path, n: int) -> None:
+    """A bag shaped like a rig recording: plan and controller latched, 4 streams + clock."""
+    rng = np.random.default_rng(7)
+    with BagWriter(bag_dir, dict(RECORDED_TOPICS)) as w:
+        w.write("/experiment/plan", 0, encode_string('{"name": "player-test"}'))
+        w.write("/controller/cexp", 0, encode_string('{"name": "C"}'))
+        values = rng.standard_normal((n, 4, 2))
+        for k in range(n):
+            t = k * TS_NS
+            w.write("/clock", t, encode_clock(k))
+            for j, topic in enumerate(("/stage/y", "/stage/u", "/excitation/r1", "/excitation/r2")):
+                w.write(topic, t, encode_xy_stamped(k, *values[k, j]))
+
+
+def _run_replay(tmp_path: Path, ros_env: dict[str, str], n: int, rate: float) -> tuple[list, list, str]:
+    bag = tmp_path / f"bag_rate{rate}"
+    write_small_bag(bag, n)
+    expected = list(iter_raw_messages(bag))
+    out = tmp_path / f"received_{rate}.pkl"
+    sub = subprocess.Popen(
+        [sys.executable, "-c", SUBSCRIBER, str(out), str(len(expected)), "60"],
+        env=ros_env, stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        assert sub.stdout.readline().strip() == "READY"
+        t0 = time.monotonic()
+        player = subprocess.run(
+            [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}", "-p", f"rate:={rate}",
+             "-p", "wait_for_subscribers:=1", "-p", "wait_timeout:=30.0"],
+            env=ros_env, capture_output=True, text=True, timeout=120,
+        )
+        elapsed = time.monotonic() - t0
+        assert player.returncode == 0, player.stderr
+        assert sub.wait(timeout=90) == 0
+    finally:
+        if sub.poll() is None:
+            sub.kill()
+    with out.open("rb") as fh:
+        received = pickle.load(fh)
+    return expected, received, f"{elapsed:.2f} s; {player.stdout.strip()}"
+
+
+def _check_lossless(expected: list, received: list) -> None:
+    assert len(received) == len(expected), f"received {len(received)} of {len(expected)}"
+    for topic in RECORDED_TOPICS:
+        want = [data for t, _, data in expected if t == topic]
+        got = [data for t, data in received if t == topic]
+        assert len(got) == len(want), f"{topic}: {len(got)} of {len(want)} messages"
+        # per topic: the same bytes in the same order (DDS orders per writer only)
+        first_bad = next((i for i, (a, b) in enumerate(zip(got, want, strict=True)) if a != b), None)
+        assert first_bad is None, f"{topic}: message {first_bad} differs"
+
+
+def test_player_as_fast_as_possible_loses_nothing(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    # 5 x 4000 + 2 messages, far more than one publisher history (5000): pacing is exercised
+    expected, received, how = _run_replay(tmp_path, ros_env, 4000, rate=0.0)
+    _check_lossless(expected, received)
+    print(f"rate 0: {len(received)} messages, {how}")
+
+
+def test_player_real_time_rate(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    # 0.4 s of sim time at rate 1.0 must take at least 0.4 s of wall time
+    n = 1000
+    bag = tmp_path / "rt"
+    write_small_bag(bag, n)
+    out = tmp_path / "rt.pkl"
+    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(out), str(5 * n + 2), "30"],
+                           env=ros_env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert sub.stdout.readline().strip() == "READY"
+        player = subprocess.run(
+            [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}", "-p", "rate:=1.0"],
+            env=ros_env, capture_output=True, text=True, timeout=60,
+        )
+        assert player.returncode == 0, player.stderr
+        assert sub.wait(timeout=40) == 0
+    finally:
+        if sub.poll() is None:
+            sub.kill()
+    _done, count, seconds = player.stdout.split()[-3:]
+    assert int(count) == 5 * n + 2
+    assert float(seconds) >= (n - 1) * TS_NS * 1e-9 * 0.98
+    with out.open("rb") as fh:
+        _check_lossless(list(iter_raw_messages(bag)), pickle.load(fh))
+
+
+def test_player_names_a_missing_bag(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    missing = tmp_path / "nope"
+    player = subprocess.run(
+        [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={missing}"],
+        env=ros_env, capture_output=True, text=True, timeout=60,
+    )
+    assert player.returncode == 2
+    assert "bag" in player.stderr and str(missing) in player.stderr
+
+
+@pytest.mark.parametrize("param", ["rate:=-1.0", "batch:=0", "speed:=2.0"])
+def test_player_refuses_bad_parameters(tmp_path: Path, ros_env: dict[str, str], param: str) -> None:
+    bag = tmp_path / "b"
+    write_small_bag(bag, 3)
+    player = subprocess.run(
+        [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}", "-p", param],
+        env=ros_env, capture_output=True, text=True, timeout=60,
+    )
+    assert player.returncode == 2, player.stderr
+    assert param.split(":=")[0] in player.stderr
