@@ -175,3 +175,35 @@ def test_no_experiment_of_purpose():
                    NO_NOISE)
     with pytest.raises(NotIdentifiableError, match="no validation experiment"):
         closed_loop_frf(rec, purpose="validation")
+
+
+def _write_bag(path, record, skip=()):
+    from rcrid_nodes.bag import EXPERIMENT_TOPICS, SAMPLE_TOPICS, BagWriter
+    from rcrid_nodes.cdr import encode_string, encode_xy_stamped
+    from rcrid_nodes.controller import controller_to_json
+
+    topics = {t: v for t, v in EXPERIMENT_TOPICS.items() if t not in skip and t != "/clock"}
+    with BagWriter(path, topics) as w:
+        w.write("/experiment/plan", 0, encode_string(record.plan.to_json()))
+        w.write("/controller/cexp", 0, encode_string(controller_to_json(record.controller)))
+        for topic, (_, field) in SAMPLE_TOPICS.items():
+            if topic in skip:
+                continue
+            x = np.asarray(getattr(record, field))
+            for k in range(x.shape[0]):
+                w.write(topic, k * 400_000, encode_xy_stamped(k, x[k, 0], x[k, 1]))
+
+
+def test_frf_from_bag_round_trip_and_missing_topic(tmp_path):
+    from rcrid_nodes.errors import MissingTopicError
+    from rcrid_nodes.frf import frf_from_bag
+
+    rec = simulate(identification_plan([_exp("a", ["r1_x"], [1], transient_periods=1),
+                                        _exp("b", ["r1_y"], [1], transient_periods=1)]))
+    _write_bag(tmp_path / "full", rec)
+    from_bag = frf_from_bag(tmp_path / "full")
+    direct = closed_loop_frf(rec)
+    np.testing.assert_array_equal(from_bag.T, direct.T)
+    _write_bag(tmp_path / "no_u", rec, skip=("/stage/u",))
+    with pytest.raises(MissingTopicError, match="/stage/u"):
+        frf_from_bag(tmp_path / "no_u")

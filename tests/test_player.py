@@ -20,12 +20,13 @@ VENV_BIN = Path(sys.executable).parent
 
 #: Subscriber process: raw subscriptions to every recorded topic with the rig's QoS; pickles
 #: [(topic, bytes), ...] in arrival order once ``expected`` messages arrived (or on timeout).
+#: It can stall for a while after subscribing, to lag behind the player on purpose.
 SUBSCRIBER = r"""
 import pickle, sys, time
 import rclpy
 from rcrid_nodes.qos import RECORDED_TOPICS, TOPIC_QOS, message_class
 from rcrid_nodes.rawio import RawLoop
-out, expected, timeout = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+out, expected, timeout, stall = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])
 rclpy.init()
 node = rclpy.create_node("test_subscriber")
 loop = RawLoop(node)
@@ -34,6 +35,7 @@ for topic, type_name in RECORDED_TOPICS.items():
     loop.subscribe(message_class(type_name), topic, TOPIC_QOS[topic],
                    lambda b, t=topic: got.append((t, bytes(b))))
 print("READY", flush=True)
+time.sleep(stall)  # a subscriber that falls behind its own queue depth (5000) on purpose
 deadline = time.monotonic() + timeout
 while len(got) < expected and time.monotonic() < deadline:
     loop.spin_once(0.05)
@@ -61,13 +63,15 @@ def write_small_bag(bag_dir: Path, n: int) -> None:
                 w.write(topic, t, encode_xy_stamped(k, *values[k, j]))
 
 
-def _run_replay(tmp_path: Path, ros_env: dict[str, str], n: int, rate: float) -> tuple[list, list, str]:
+def _run_replay(
+    tmp_path: Path, ros_env: dict[str, str], n: int, rate: float, stall: float = 0.0
+) -> tuple[list, list, str]:
     bag = tmp_path / f"bag_rate{rate}"
     write_small_bag(bag, n)
     expected = list(iter_raw_messages(bag))
     out = tmp_path / f"received_{rate}.pkl"
     sub = subprocess.Popen(
-        [sys.executable, "-c", SUBSCRIBER, str(out), str(len(expected)), "60"],
+        [sys.executable, "-c", SUBSCRIBER, str(out), str(len(expected)), "60", str(stall)],
         env=ros_env, stdout=subprocess.PIPE, text=True,
     )
     try:
@@ -96,13 +100,22 @@ def _check_lossless(expected: list, received: list) -> None:
         got = [data for t, data in received if t == topic]
         assert len(got) == len(want), f"{topic}: {len(got)} of {len(want)} messages"
         # per topic: the same bytes in the same order (DDS orders per writer only)
-        first_bad = next((i for i, (a, b) in enumerate(zip(got, want, strict=True)) if a != b), None)
+        first_bad = next(
+            (i for i, (a, b) in enumerate(zip(got, want, strict=True)) if a != _rtps_padded(b)), None
+        )
         assert first_bad is None, f"{topic}: message {first_bad} differs"
 
 
+def _rtps_padded(data: bytes) -> bytes:
+    """The bytes a subscriber receives for ``data``: RTPS pads a serialized payload with
+    zeros to a multiple of 4 bytes (only the String messages here have other lengths)."""
+    return data + b"\x00" * (-len(data) % 4)
+
+
 def test_player_as_fast_as_possible_loses_nothing(tmp_path: Path, ros_env: dict[str, str]) -> None:
-    # 5 x 4000 + 2 messages, far more than one publisher history (5000): pacing is exercised
-    expected, received, how = _run_replay(tmp_path, ros_env, 4000, rate=0.0)
+    # 5 x 8000 + 2 messages while the subscriber does not take any for 1.5 s: more than its
+    # queue depth (5000) per topic piles up, and still nothing may be lost
+    expected, received, how = _run_replay(tmp_path, ros_env, 8000, rate=0.0, stall=1.5)
     _check_lossless(expected, received)
     print(f"rate 0: {len(received)} messages, {how}")
 
@@ -113,7 +126,7 @@ def test_player_real_time_rate(tmp_path: Path, ros_env: dict[str, str]) -> None:
     bag = tmp_path / "rt"
     write_small_bag(bag, n)
     out = tmp_path / "rt.pkl"
-    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(out), str(5 * n + 2), "30"],
+    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(out), str(5 * n + 2), "30", "0"],
                            env=ros_env, stdout=subprocess.PIPE, text=True)
     try:
         assert sub.stdout.readline().strip() == "READY"
@@ -143,7 +156,7 @@ def test_player_names_a_missing_bag(tmp_path: Path, ros_env: dict[str, str]) -> 
     assert "bag" in player.stderr and str(missing) in player.stderr
 
 
-@pytest.mark.parametrize("param", ["rate:=-1.0", "batch:=0", "speed:=2.0"])
+@pytest.mark.parametrize("param", ["rate:=-1.0", "wait_timeout:=-2.0", "speed:=2.0"])
 def test_player_refuses_bad_parameters(tmp_path: Path, ros_env: dict[str, str], param: str) -> None:
     bag = tmp_path / "b"
     write_small_bag(bag, 3)

@@ -1,19 +1,19 @@
 """Experiment runner: start the rig's node processes, watch them, stop them, name any fault.
 
 The runner itself stays off the ROS graph (no DDS participant of its own): it supervises
-four processes started with :func:`rcrid_nodes.ros_env.ros_environment` and learns what
-happens on the graph from the recorder, which prints a status line (counts and last sample
-index per topic) on stdout about twice a second.  From those indices it tells which node
-a stalled lockstep loop is waiting for:
+four processes started with :func:`rcrid_nodes.ros_env.ros_environment`.  Every node prints
+an ``RCRID_STATUS {json}`` line on stdout about twice a second (rawio.Heartbeat): the
+lockstep nodes their sample index and the topic they wait on, the recorder its counts and
+last index per topic.  A node whose lines stop (hung, SIGSTOP) is named at once; when all
+are alive but nothing moves, the runner names the node the loop waits for:
 
-============================  ===============================================
-last indices (recorder view)  the node that owes the next message
-============================  ===============================================
-r1 or r2 behind y             excitation_node (no r[k] for the controller)
-u behind y                    controller_node (has y[k], no u[k])
-u equal to y                  plant_node (has u[k], no y[k+1])
-no status line                recorder_node
-============================  ===============================================
+================================================  ==========================
+heartbeats                                        the node that owes
+================================================  ==========================
+controller waits on /excitation/r1 or r2          excitation_node
+plant waits on /stage/u                           controller_node
+controller waits on /stage/y                      plant_node
+================================================  ==========================
 
 Start order (docs/design.md, "Lockstep protocol"): recorder, wait for its ``RCRID_READY``
 line, then controller and excitation, then the plant.  The run is complete when plant,
@@ -58,12 +58,6 @@ NODE_MODULES: dict[str, str] = {
 #: Nodes in the lockstep loop; each exits 0 by itself after the last sample.
 LOCKSTEP_NODES: tuple[str, ...] = ("controller_node", "excitation_node", "plant_node")
 _SAMPLE_TOPICS = ("/stage/y", "/stage/u", "/excitation/r1", "/excitation/r2")
-#: Nice value of the nodes off the critical path of the lockstep loop.  The recorder and
-#: the excitation (which runs ``lead`` samples ahead) can fall behind for a while without
-#: slowing the loop; plant and controller answer every sample, so on a busy machine the
-#: scheduler should prefer them.
-BACKGROUND_NICE: dict[str, int] = {"recorder_node": 10, "excitation_node": 5}
-
 
 class ExperimentError(RuntimeError):
     """The experiment could not be run; the message names the node and the cause."""
@@ -154,23 +148,17 @@ class ExperimentRun:
         return self.samples_done / self.wall_time / FS if self.wall_time > 0 else 0.0
 
 
-def _child_setup(nice: int) -> Callable[[], None]:
-    def setup() -> None:  # runs in the child before exec
-        try:
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PDEATHSIG
-        except OSError:
-            pass
-        if nice:
-            os.nice(nice)
-
-    return setup
+def _die_with_parent() -> None:  # runs in the child before exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
 
 
 class NodeProcess:
-    """One node process; stdout lines of the recorder are parsed for status."""
+    """One node process; its ``RCRID_STATUS`` stdout lines are its heartbeat and position."""
 
-    def __init__(self, name: str, cmd: list[str], env: dict[str, str], log_path: Path,
-                 nice: int = 0) -> None:
+    def __init__(self, name: str, cmd: list[str], env: dict[str, str], log_path: Path) -> None:
         self.name = name
         self.log_path = log_path
         self._log: IO[str] = open(log_path, "w")  # noqa: SIM115 - closed in close()
@@ -180,8 +168,9 @@ class NodeProcess:
         self._lock = threading.Lock()
         self.proc = subprocess.Popen(
             cmd, env=env, stdout=subprocess.PIPE, stderr=self._log, stdin=subprocess.DEVNULL,
-            text=True, bufsize=1, preexec_fn=_child_setup(nice),  # noqa: PLW1509
+            text=True, bufsize=1, preexec_fn=_die_with_parent,  # noqa: PLW1509
         )
+        self.started = time.monotonic()
         self._reader = threading.Thread(target=self._read_stdout, daemon=True)
         self._reader.start()
 
@@ -227,6 +216,8 @@ class NodeProcess:
             if self.proc.poll() is not None:
                 break
             self.proc.send_signal(sig)
+            if sig != signal.SIGKILL:
+                self.proc.send_signal(signal.SIGCONT)  # a stopped (stalled) node must wake
             try:
                 self.proc.wait(wait)
             except subprocess.TimeoutExpired:
@@ -244,18 +235,39 @@ def _counts(status: dict[str, Any] | None) -> dict[str, dict[str, Any]]:
     return (status or {}).get("topics", {})
 
 
-def _stalled_node(status: dict[str, Any] | None) -> str:
-    """Which node the lockstep loop waits for, from the recorder's last indices."""
-    t = _counts(status)
-    last = {topic: t.get(topic, {}).get("last", -1) for topic in _SAMPLE_TOPICS}
-    y, u = last["/stage/y"], last["/stage/u"]
-    if y < 0:
-        return "plant_node (no y[0] yet)"
-    if min(last["/excitation/r1"], last["/excitation/r2"]) < y:
-        return f"excitation_node (no r[{y}] after y[{y}])"
-    if u < y:
-        return f"controller_node (y[{y}] sent, no u[{y}])"
-    return f"plant_node (u[{u}] sent, no y[{u + 1}])"
+def _silent_node(procs: dict[str, NodeProcess], now: float, stall_timeout: float,
+                 start_timeout: float) -> str:
+    """Message naming a running node whose heartbeat stopped (hung or SIGSTOPped), or ''."""
+    for name, proc in procs.items():
+        if proc.poll() is not None:
+            continue
+        status, t = proc.latest()
+        age = now - (t if status is not None else proc.started)
+        limit = start_timeout if status is None else max(stall_timeout, 1.5)
+        if age > limit:
+            where = f" (last at sample {status.get('k')})" if status and "k" in status else ""
+            return f"{name} stalled: no heartbeat for {age:.1f} s{where}"
+    return ""
+
+
+def _owing_node(procs: dict[str, NodeProcess], recorder_status: dict[str, Any] | None) -> str:
+    """Which node the (alive but stuck) lockstep loop waits for, from the heartbeats."""
+    def beat(name: str) -> dict[str, Any]:
+        return (procs[name].latest()[0] or {}) if name in procs else {}
+
+    plant, ctrl, exc = beat("plant_node"), beat("controller_node"), beat("excitation_node")
+    k = plant.get("k", -1)
+    if plant.get("waiting") == "start":
+        return "plant_node (start: waiting for the plan and matched subscribers)"
+    if "/excitation/" in str(ctrl.get("waiting", "")):
+        return (f"excitation_node (controller_node waits for {ctrl['waiting']} at sample "
+                f"{ctrl.get('k')}; excitation_node at y[{exc.get('k')}])")
+    if plant.get("waiting") == "/stage/u":
+        return f"controller_node (plant_node sent y[{k}], no u[{k}] came back)"
+    if "/stage/y" in str(ctrl.get("waiting", "")):
+        return f"plant_node (controller_node waits for y[{ctrl.get('k')}])"
+    t = _counts(recorder_status)
+    return f"an unknown node (plant {plant}, controller {ctrl}, recorder {t})"
 
 
 def _index_faults(status: dict[str, Any] | None) -> str:
@@ -335,11 +347,18 @@ def run_experiment(
                str(params)]
         for item in overrides[name]:
             cmd += ["-p", item]
-        procs[name] = NodeProcess(name, cmd, env, log_dir / f"{name}.log",
-                                  BACKGROUND_NICE.get(name, 0))
+        procs[name] = NodeProcess(name, cmd, env, log_dir / f"{name}.log")
         return procs[name]
 
+    def stop_all() -> None:
+        # lockstep nodes first, the recorder last: it finalises with everything sent
+        for name in ("plant_node", "controller_node", "excitation_node", "recorder_node"):
+            if name in procs:
+                procs[name].stop()
+                procs[name].close()
+
     def result(ok: bool, error: str, done: int, wall: float) -> ExperimentRun:
+        stop_all()
         codes = {n: p.poll() for n, p in procs.items()}
         status = procs["recorder_node"].latest()[0] if "recorder_node" in procs else None
         return ExperimentRun(bag_dir, ok, error, total, done, wall, codes, log_dir,
@@ -365,8 +384,9 @@ def run_experiment(
                 return result(False, f"recorder_node not ready within {start_timeout} s", 0, 0.0)
         for name in ("controller_node", "excitation_node", "plant_node"):
             start(name)
+        plant = procs["plant_node"]
         t_start = time.monotonic()
-        last_change, last_done = t_start, -1
+        last_change, last_mark = t_start, None
         next_report = t_start + 1.0
         rate_mark = (t_start, 0)
         while True:
@@ -375,39 +395,43 @@ def run_experiment(
             status, status_time = rec.latest()
             counts = _counts(status)
             done = min((counts.get(t, {}).get("count", 0) for t in _SAMPLE_TOPICS), default=0)
-            if done > 0 and t_first is None:
-                t_first = now
+            plant_k = int((plant.latest()[0] or {}).get("k", -1))
+            if plant_k >= 0 and t_first is None:
+                t_first = now  # y[0] is out: the lockstep loop runs
+            elapsed = now - (t_first or now)
             codes = {n: p.poll() for n, p in procs.items()}
             for name, code in codes.items():
                 if code is not None and (name == "recorder_node" or code != 0):
-                    return result(False, died(name, code), done, now - (t_first or now))
+                    return result(False, died(name, code), done, elapsed)
             faults = _index_faults(status)
             if faults:
                 return result(False, f"recorder_node saw sample index faults (lost, duplicated "
-                              f"or reordered messages): {faults}", done, now - (t_first or now))
-            complete = all(codes[n] == 0 for n in LOCKSTEP_NODES) and all(
-                counts.get(t, {}).get("count", 0) == total for t in _SAMPLE_TOPICS)
-            if complete:
-                wall = now - (t_first or now)
+                              f"or reordered messages): {faults}", done, elapsed)
+            if all(codes[n] == 0 for n in LOCKSTEP_NODES) and all(
+                    counts.get(t, {}).get("count", 0) == total for t in _SAMPLE_TOPICS):
+                final = plant.latest()[0] or {}
+                wall = float(final.get("loop_s") or elapsed)  # the plant's own clock
                 break
-            if done != last_done:
-                last_done, last_change = done, now
-            limit = start_timeout if done == 0 else stall_timeout
-            if now - status_time > max(stall_timeout, 2.0):
-                return result(False, f"recorder_node stalled: no status for "
-                              f"{now - status_time:.1f} s", done, now - (t_first or now))
+            silent = _silent_node(procs, now, stall_timeout, start_timeout)
+            if silent:
+                return result(False, silent, done, elapsed)
+            mark = (plant_k, sum(counts.get(t, {}).get("count", 0) for t in _SAMPLE_TOPICS))
+            if mark != last_mark:
+                last_mark, last_change = mark, now
+            limit = start_timeout if t_first is None else stall_timeout
             if now - last_change > limit:
-                return result(False, f"stall: no sample for {now - last_change:.1f} s at "
-                              f"{done}/{total}: waiting for {_stalled_node(status)}",
-                              done, now - (t_first or now))
+                return result(False, f"stall: no progress for {now - last_change:.1f} s at "
+                              f"sample {max(plant_k, 0)}/{total}: waiting for "
+                              f"{_owing_node(procs, status)}", done, elapsed)
             if now >= next_report:
-                rate = (done - rate_mark[1]) / (now - rate_mark[0]) / FS
-                rate_mark, next_report = (now, done), now + 1.0
-                rtf = done / (now - t_first) / FS if t_first and now > t_first else 0.0
-                say(f"{done}/{total} samples ({100.0 * done / total:.1f} %), RTF {rtf:.2f} "
-                    f"(last second {rate:.2f})")
+                k_now = max(plant_k, 0)
+                rate = (k_now - rate_mark[1]) / (now - rate_mark[0]) / FS
+                rate_mark, next_report = (now, k_now), now + 1.0
+                rtf = k_now / elapsed / FS if elapsed > 0 else 0.0
+                say(f"{k_now}/{total} samples ({100.0 * k_now / total:.1f} %), recorded {done}, "
+                    f"RTF {rtf:.2f} (last second {rate:.2f})")
                 if progress is not None:
-                    progress(Progress(done, total, now - t_start, rtf,
+                    progress(Progress(k_now, total, now - t_start, rtf,
                                       {n: p.proc.pid for n, p in procs.items()}, "running"))
         rec_code = rec.stop()
         status = rec.latest()[0] or {}
@@ -418,7 +442,4 @@ def run_experiment(
             f"bag {bag_dir}")
         return result(True, "", done, wall)
     finally:
-        for name in ("plant_node", "controller_node", "excitation_node", "recorder_node"):
-            if name in procs:
-                procs[name].stop()
-                procs[name].close()
+        stop_all()

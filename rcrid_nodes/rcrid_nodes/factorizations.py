@@ -264,8 +264,8 @@ def weighted_normalized_rcf(C: control.StateSpace, weights: Weights) -> Normaliz
     Notes
     -----
     ``K = Wu C Wy^-1``; the inner-numerator RCF of ``[K; I]`` (:func:`inner_rcf`) is
-    ``[Nw; Dw] M^-1``... with ``[K; I] = [Nw; Dw] Dw^-1`` since the bottom block gives
-    ``M = Dw``. Hence ``K = Nw Dw^-1`` with ``[Nw; Dw]`` inner (the normalized RCF), and
+    ``[K; I] = [Nw; Dw] M^-1`` whose bottom block gives ``M = Dw``. Hence
+    ``K = Nw Dw^-1`` with ``[Nw; Dw]`` inner (the normalized RCF), and
     ``Nc = Wu^-1 Nw``, ``Dc = Wy^-1 Dw`` satisfy (14) and ``Nc Dc^-1 = Wu^-1 K Wy = C``.
     """
     _check_square_2x2(C, "controller C")

@@ -21,7 +21,7 @@ Steps:
    unit modulus, so the block-Hankel data matrix is well conditioned; every line is scaled
    by a control-relevant weight (the first-order sensitivity of (10) to plant errors) or
    left unscaled, and several row dimensions ``q`` give several starts.
-2. Levenberg-Marquardt (``scipy.optimize.least_squares``) on the weighted residual
+2. Levenberg-Marquardt (:func:`levenberg_marquardt`) on the weighted residual
    ``W_k ([No; Do]_k - [N^; D^]_k)`` with the analytic Jacobian of (12):
    ``d[N^; D^] = [I - N^ E; -D^ E] dP^ D^`` with ``E = Ne~2 V2^-1``.
 3. Lawson iterative reweighting per line, ``w_k <- w_k s_k / sum(w s)`` with ``s_k`` the
@@ -40,7 +40,6 @@ from dataclasses import dataclass
 
 import control
 import numpy as np
-import scipy.optimize
 
 from rcrid_nodes.errors import RcridError
 from rcrid_nodes.factorizations import (
@@ -251,6 +250,68 @@ class _PlainProblem:
         return np.concatenate([J.real, J.imag], axis=0)
 
 
+def levenberg_marquardt(residual, jacobian, theta: np.ndarray, max_iter: int = 100,
+                        ftol: float = 1e-10) -> tuple[np.ndarray, int]:
+    """Levenberg-Marquardt with Marquardt scaling on the normal equations.
+
+    Parameters
+    ----------
+    residual, jacobian : callable
+        ``r(theta)`` (real vector) and ``dr/dtheta`` (real matrix).
+    theta : numpy.ndarray
+        Start.
+    max_iter : int
+        Maximum number of Jacobian evaluations (Gauss-Newton steps).
+    ftol : float
+        Stop when an accepted step lowers the cost by less than this fraction.
+
+    Returns
+    -------
+    theta : numpy.ndarray
+        The minimiser found.
+    iterations : int
+        Jacobian evaluations used.
+
+    Notes
+    -----
+    ``scipy.optimize.least_squares(method="lm")`` factors the full ``(2 nf p m) x n_par``
+    Jacobian by MINPACK's unblocked QR, ~100 times slower here than forming
+    ``J^T J`` (``n_par`` <= ~100) with BLAS; the redundant directions of the full
+    state-space parametrization are handled by the damping. The normal equations lose
+    accuracy only near machine precision of the cost, far below any criterion of interest.
+    """
+    r = residual(theta)
+    cost = float(r @ r)
+    lam = 1e-4
+    it = 0
+    while it < max_iter:
+        J = jacobian(theta)
+        it += 1
+        g = J.T @ r
+        H = J.T @ J
+        d = np.maximum(np.diag(H), 1e-30 * max(np.diag(H).max(), 1e-300))
+        improved = False
+        for _ in range(30):
+            try:
+                step = -np.linalg.solve(H + lam * np.diag(d), g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            trial = theta + step
+            r_new = residual(trial)
+            cost_new = float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
+            if cost_new < cost:
+                rel = (cost - cost_new) / max(cost, 1e-300)
+                theta, r, cost = trial, r_new, cost_new
+                lam = max(lam / 5.0, 1e-12)
+                improved = True
+                break
+            lam *= 4.0
+        if not improved or rel < ftol:
+            break
+    return theta, it
+
+
 # ---------------------------------------------------------------------------------------
 # frequency-domain subspace initialisation
 
@@ -381,9 +442,10 @@ def fit_control_relevant(
     C: control.StateSpace,
     n: int = 8,
     rigid_body_poles: int = RIGID_BODY_POLES,
-    n_starts: int = 4,
-    lawson_iterations: int = 12,
-    max_nfev: int = 200,
+    n_starts: int = 3,
+    lawson_iterations: int = 10,
+    max_iter: int = 60,
+    lawson_max_iter: int = 10,
 ) -> FitResult:
     """Control-relevant nominal model of McMillan degree ``n`` by the coprime-factor fit (10).
 
@@ -406,8 +468,10 @@ def fit_control_relevant(
         Subspace initialisations tried (row dimensions ``q`` and line weightings).
     lawson_iterations : int
         Lawson reweighting steps per start (0: the weighted 2-norm fit only).
-    max_nfev : int
-        Residual evaluations per Levenberg-Marquardt solve.
+    max_iter : int
+        Gauss-Newton steps of the first Levenberg-Marquardt solve of a start.
+    lawson_max_iter : int
+        Gauss-Newton steps of each warm-started solve after a reweighting.
 
     Returns
     -------
@@ -450,14 +514,11 @@ def fit_control_relevant(
     for name, theta in starts:
         prob.sqrt_w = np.full(f.size, 1.0 / np.sqrt(f.size))
         wl = np.full(f.size, 1.0 / f.size)
+        first = True
         for _ in range(lawson_iterations + 1):
-            try:
-                sol = scipy.optimize.least_squares(prob.residual, theta, jac=prob.jacobian,
-                                                   method="lm", x_scale="jac",
-                                                   max_nfev=max_nfev)
-            except (np.linalg.LinAlgError, ValueError):
-                break
-            theta = sol.x
+            theta, _ = levenberg_marquardt(prob.residual, prob.jacobian, theta,
+                                           max_iter=max_iter if first else lawson_max_iter)
+            first = False
             s = np.linalg.norm(prob.weighted_error(theta), ord=2, axis=(1, 2))
             if not np.all(np.isfinite(s)):
                 break
@@ -489,7 +550,7 @@ def fit_control_relevant(
 
 
 def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
-                 rigid_body_poles: int = RIGID_BODY_POLES, max_nfev: int = 400) -> PlainFit:
+                 rigid_body_poles: int = RIGID_BODY_POLES, max_iter: int = 200) -> PlainFit:
     """Baseline: order-``n`` model by plain unweighted least squares on the plant FRF.
 
     Parameters
@@ -502,8 +563,8 @@ def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
         McMillan degree.
     rigid_body_poles : int
         As in :func:`fit_control_relevant`.
-    max_nfev : int
-        Residual evaluations of the Levenberg-Marquardt solve.
+    max_iter : int
+        Gauss-Newton steps of the Levenberg-Marquardt solve.
 
     Returns
     -------
@@ -529,9 +590,8 @@ def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
         raise FitError("plant FRF contains NaN or Inf")
     prob = _PlainProblem(P, f, n)
     theta = fd_subspace(P, f, n, 2 * n)
-    sol = scipy.optimize.least_squares(prob.residual, theta, jac=prob.jacobian, method="lm",
-                                       x_scale="jac", max_nfev=max_nfev)
-    P_hat = _system(sol.x, n)
+    theta, _ = levenberg_marquardt(prob.residual, prob.jacobian, theta, max_iter=max_iter)
+    P_hat = _system(theta, n)
     rms = float(np.sqrt(np.mean(np.abs(P - freqresp(P_hat, f)) ** 2)))
     return PlainFit(P_hat=P_hat, order=n, rms_error=rms, iterations=prob.njev,
                     wall_time=time.perf_counter() - t0)

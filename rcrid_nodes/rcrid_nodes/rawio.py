@@ -9,6 +9,7 @@ loop is still callback style: each subscription has a handler method that gets t
 
 from __future__ import annotations
 
+import json
 import signal
 import sys
 import time
@@ -29,6 +30,8 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
+
+from rcrid_nodes.experiment import STATUS_MARK
 
 #: Exit status of a node whose configuration (parameters, files) is invalid.
 EXIT_CONFIG = 2
@@ -149,6 +152,47 @@ class StopRequest:
         return self.signum is not None
 
 
+class Heartbeat:
+    """Periodic ``RCRID_STATUS {json}`` line on stdout: the runner's liveness signal.
+
+    A node that stops beating (hung, SIGSTOP) is told apart from one that beats while it
+    waits for a message, and the runner names whichever owes the lockstep loop a message.
+    ``beat`` costs one clock read unless a line is due, so it can sit in the hot loop.
+    """
+
+    def __init__(self, node: str, period: float = 0.5) -> None:
+        self._node = node
+        self._period = period
+        self._next = 0.0
+
+    def beat(self, k: int, waiting: str = "", force: bool = False, **extra: Any) -> None:
+        """Report sample ``k`` and the topic waited on (if any) when a line is due."""
+        now = time.monotonic()
+        if now >= self._next or force:
+            self._next = now + self._period
+            line = json.dumps({"node": self._node, "k": k, "waiting": waiting, **extra})
+            print(f"{STATUS_MARK} {line}", flush=True)
+
+
+def wait_acked(pubs: Sequence[Any], timeout_s: float, beat: Callable[[], None]) -> str | None:
+    """Wait until every publisher's messages are acknowledged, beating meanwhile.
+
+    Returns
+    -------
+    str or None
+        Name of the first topic not acknowledged within ``timeout_s``; None if all were.
+    """
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout_s
+    for pub in pubs:
+        while not pub.wait_for_all_acked(Duration(seconds=0.2)):
+            beat()
+            if time.monotonic() > deadline:
+                return pub.topic_name
+    return None
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     """One node parameter: name, default (fixes the type), description and valid range.
@@ -248,7 +292,11 @@ def declare_checked(node: Node, specs: Sequence[ParamSpec]) -> dict[str, Any]:
 
 
 def wait_until(
-    loop: RawLoop, condition: Callable[[], bool], timeout_s: float, stop: StopRequest
+    loop: RawLoop,
+    condition: Callable[[], bool],
+    timeout_s: float,
+    stop: StopRequest,
+    beat: Callable[[], None] | None = None,
 ) -> bool:
     """Spin ``loop`` until ``condition()`` holds; False on timeout or stop request."""
     deadline = time.monotonic() + timeout_s
@@ -256,6 +304,8 @@ def wait_until(
         if stop.requested or time.monotonic() > deadline:
             return False
         loop.spin_once(0.02)
+        if beat is not None:
+            beat()
     return True
 
 

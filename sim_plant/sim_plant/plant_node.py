@@ -15,21 +15,23 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PointStamped, Vector3Stamped
-from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
 from rcrid_nodes.cdr import decode_string, decode_xy_stamped, encode_clock, encode_xy_stamped
+from rcrid_nodes.lti import TS
 from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_CLOCK, TOPIC_PLAN, TOPIC_U, TOPIC_Y
 from rcrid_nodes.rawio import (
     ConfigError,
+    Heartbeat,
     ParamSpec,
     RawLoop,
     RigError,
     StopRequest,
     declare_checked,
     node_main,
+    wait_acked,
     wait_until,
 )
 from sim_plant.model import NoiseConfig, PlantSimulator
@@ -66,6 +68,7 @@ class PlantNode(Node):
         self._total = 0
         self._k = 0
         self._u: tuple[float, float] | None = None
+        self._heartbeat = Heartbeat("plant_node")
 
     def on_plan(self, raw: bytes) -> None:
         """Take the condition schedule and sample count from the resolved plan JSON."""
@@ -105,7 +108,10 @@ class PlantNode(Node):
         bool
             True when every sample of the plan was simulated.
         """
-        if not wait_until(self._loop, self._ready, self._start_timeout, stop):
+        beat = self._heartbeat.beat
+        beat(-1, "start", force=True)
+        if not wait_until(self._loop, self._ready, self._start_timeout, stop,
+                          lambda: beat(-1, "start")):
             if stop.requested:
                 return False
             raise RigError(
@@ -121,8 +127,10 @@ class PlantNode(Node):
         self.get_logger().info(f"lockstep start: {self._total} samples, {self._schedule}")
         publish_y, publish_clock = self._y_pub.publish, self._clock_pub.publish
         spin_once, stall = self._loop.spin_once, self._stall_timeout
+        t_loop = time.perf_counter()
         for k in range(self._total):
             self._k, self._u = k, None
+            beat(k)
             y = sim.output()
             publish_y(encode_xy_stamped(k, float(y[0]), float(y[1])))
             publish_clock(encode_clock(k))
@@ -131,6 +139,7 @@ class PlantNode(Node):
                 if spin_once(0.05) == 0:
                     now = time.monotonic()
                     t_wait = t_wait or now
+                    beat(k, TOPIC_U)
                     if stop.requested:
                         self.get_logger().warning(f"interrupted at sample {k} of {self._total}")
                         return False
@@ -141,10 +150,13 @@ class PlantNode(Node):
                         )
             sim.step(np.array(self._u))
         publish_clock(encode_clock(self._total))
-        for pub in (self._y_pub, self._clock_pub):
-            if not pub.wait_for_all_acked(Duration(seconds=stall)):
-                raise RigError(f"plant_node: {pub.topic_name} not acknowledged within {stall} s")
-        self.get_logger().info(f"done: {self._total} samples")
+        loop_s = time.perf_counter() - t_loop
+        beat(self._total, "done", force=True, loop_s=loop_s)
+        late = wait_acked((self._y_pub, self._clock_pub), stall, lambda: beat(self._total, "ack"))
+        if late:
+            raise RigError(f"plant_node: {late} not acknowledged within {stall} s")
+        self.get_logger().info(f"done: {self._total} samples in {loop_s:.2f} s, "
+                               f"RTF {self._total * TS / loop_s:.2f}")
         return True
 
 

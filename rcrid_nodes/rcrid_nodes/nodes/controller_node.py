@@ -15,7 +15,6 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PointStamped, Vector3Stamped
-from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import String
 
@@ -39,12 +38,14 @@ from rcrid_nodes.qos import (
 )
 from rcrid_nodes.rawio import (
     ConfigError,
+    Heartbeat,
     ParamSpec,
     RawLoop,
     RigError,
     StopRequest,
     declare_checked,
     node_main,
+    wait_acked,
 )
 
 PARAMETERS = (
@@ -86,6 +87,7 @@ class ControllerNode(Node):
         self._r2: dict[int, tuple[float, float]] = {}
         self._next = {TOPIC_Y: 0, TOPIC_R1: 0, TOPIC_R2: 0}
         self._k = 0  # next u to compute
+        self._heartbeat = Heartbeat("controller_node")
 
     def on_plan(self, raw: bytes) -> None:
         """Number of samples of the run from the resolved plan."""
@@ -128,19 +130,27 @@ class ControllerNode(Node):
             k += 1
         self._k = k
 
+    def _waiting_for(self) -> str:
+        """Topics whose sample ``k`` has not arrived (comma separated)."""
+        return ",".join(t for t, n in self._next.items() if n <= self._k)
+
     def run(self, stop: StopRequest) -> bool:
         """Serve samples until ``u[N-1]`` is out; True when the run completed."""
-        spin_once = self._loop.spin_once
+        spin_once, beat = self._loop.spin_once, self._heartbeat.beat
+        beat(-1, "start", force=True)
         while self._total is None or self._u_pub.get_subscription_count() < self._min_subscribers:
             if stop.requested:
                 return False
             spin_once(0.02)  # y, r are queued (not lost) meanwhile
+            beat(-1, "start")
         t_idle = None
         while self._k < self._total:
             if spin_once(0.05):
                 t_idle = None
                 self._compute_ready()
+                beat(self._k)
                 continue
+            beat(self._k, self._waiting_for())
             if stop.requested:
                 self.get_logger().warning(f"interrupted at sample {self._k} of {self._total}")
                 return False
@@ -149,13 +159,13 @@ class ControllerNode(Node):
             now = time.monotonic()
             t_idle = t_idle or now
             if now - t_idle > self._stall_timeout:
-                missing = [t for t, n in self._next.items() if n <= self._k]
                 raise RigError(f"controller_node: stall: waiting {self._stall_timeout} s for "
-                               f"sample {self._k} on {missing}")
-        for pub in (self._u_pub, self._cexp_pub):
-            if not pub.wait_for_all_acked(Duration(seconds=self._stall_timeout)):
-                raise RigError(f"controller_node: {pub.topic_name} not acknowledged within "
-                               f"{self._stall_timeout} s")
+                               f"sample {self._k} on {self._waiting_for()}")
+        late = wait_acked((self._u_pub, self._cexp_pub), self._stall_timeout,
+                          lambda: beat(self._total, "ack"))
+        if late:
+            raise RigError(f"controller_node: {late} not acknowledged within "
+                           f"{self._stall_timeout} s")
         self.get_logger().info(f"done: {self._total} samples")
         return True
 

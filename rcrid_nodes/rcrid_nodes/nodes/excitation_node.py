@@ -2,8 +2,9 @@
 
 Resolves the plan YAML in ``plan_file`` (default: the packaged ``config/default_plan.yaml``),
 publishes it on the latched ``/experiment/plan``, precomputes the whole reference signal
-and runs ``lead`` samples ahead of the plant: ``r[0..lead-1]`` at start, then refilled up to
-``r[k+lead]`` on receipt of ``y[k]`` whenever fewer than ``lead/2`` are outstanding.  Exits 0 once ``y[N-1]`` arrived and everything was acknowledged.
+and runs ``lead`` samples ahead of the plant: ``r[0..lead-1]`` at start, then refilled
+up to ``r[k+lead]`` on receipt of ``y[k]`` whenever fewer than ``lead/2`` are
+outstanding.  Exits 0 once ``y[N-1]`` arrived and everything was acknowledged.
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ import sys
 import time
 
 from geometry_msgs.msg import PointStamped, Vector3Stamped
-from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import String
 
@@ -22,12 +22,14 @@ from rcrid_nodes.plan import load_plan, plan_signal
 from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_PLAN, TOPIC_R1, TOPIC_R2, TOPIC_Y
 from rcrid_nodes.rawio import (
     ConfigError,
+    Heartbeat,
     ParamSpec,
     RawLoop,
     RigError,
     StopRequest,
     declare_checked,
     node_main,
+    wait_acked,
 )
 
 PARAMETERS = (
@@ -66,6 +68,8 @@ class ExcitationNode(Node):
         self._loop.subscribe(PointStamped, TOPIC_Y, EXPERIMENT_QOS, self.on_y)
         self._next_y = 0
         self._next_r = 0
+        self._streaming = False  # no reference before every subscriber is matched
+        self._heartbeat = Heartbeat("excitation_node")
         self.get_logger().info(f"plan {plan.name!r} from {path}: {self._total} samples")
 
     def _publish_until(self, stop_k: int) -> None:
@@ -87,7 +91,7 @@ class ExcitationNode(Node):
             raise RigError(f"excitation_node: {TOPIC_Y} delivered sample {k}, expected "
                            f"{self._next_y}")
         self._next_y = k + 1
-        if self._next_r - self._next_y <= self._lead // 2:
+        if self._streaming and self._next_r - self._next_y <= self._lead // 2:
             self._publish_until(self._next_y + self._lead)
 
     def _subscribed(self) -> bool:
@@ -96,19 +100,24 @@ class ExcitationNode(Node):
 
     def run(self, stop: StopRequest) -> bool:
         """Stream references until ``y[N-1]`` was seen; True when the run completed."""
-        spin_once = self._loop.spin_once
+        spin_once, beat = self._loop.spin_once, self._heartbeat.beat
+        beat(-1, "start", force=True)
         while not self._subscribed():
             if stop.requested:
                 return False
             spin_once(0.02)
-        self._publish_until(self._lead)
+            beat(-1, "start")
+        self._streaming = True
+        self._publish_until(self._next_y + self._lead)
         t_idle = None
         while self._next_y < self._total:
             if spin_once(0.05):
                 t_idle = None
+                beat(self._next_y)
                 if self._poll_period:
                     time.sleep(self._poll_period)  # let y accumulate: one wake-up per batch
                 continue
+            beat(self._next_y, TOPIC_Y)
             if stop.requested:
                 self.get_logger().warning(f"interrupted at sample {self._next_y} of "
                                           f"{self._total}")
@@ -120,10 +129,11 @@ class ExcitationNode(Node):
             if now - t_idle > self._stall_timeout:
                 raise RigError(f"excitation_node: stall: no y[{self._next_y}] on {TOPIC_Y} for "
                                f"{self._stall_timeout} s")
-        for pub in (self._r1_pub, self._r2_pub, self._plan_pub):
-            if not pub.wait_for_all_acked(Duration(seconds=self._stall_timeout)):
-                raise RigError(f"excitation_node: {pub.topic_name} not acknowledged within "
-                               f"{self._stall_timeout} s")
+        late = wait_acked((self._r1_pub, self._r2_pub, self._plan_pub), self._stall_timeout,
+                          lambda: beat(self._total, "ack"))
+        if late:
+            raise RigError(f"excitation_node: {late} not acknowledged within "
+                           f"{self._stall_timeout} s")
         self.get_logger().info(f"done: {self._total} samples")
         return True
 

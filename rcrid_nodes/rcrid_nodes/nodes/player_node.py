@@ -8,16 +8,20 @@ nodes with ``use_sim_time`` follow the bag's sim time (a bag without ``/clock`` 
 synthesized from the log times).
 
 No loss: before starting, the player waits until every stream topic has
-``wait_for_subscribers`` matched subscriptions; while playing it waits, after every
-``batch`` messages, until every matched subscription has acknowledged all messages
-(``wait_for_all_acked``). The lead of the player over the slowest subscriber is therefore at
-most ``batch`` messages, well inside the publisher's history of 5000, so the reliable writer
-never overwrites an unacknowledged sample. ``rate`` = 1.0 replays in real time (sim time
-follows wall time), 2.0 twice as fast, 0 as fast as the subscribers acknowledge. The node
-exits 0 when every message was published and acknowledged.
+``wait_for_subscribers`` matched subscriptions. Each stream publisher is reliable with a
+history as deep as its topic's message count in the bag (at least the rig's 5000), i.e.
+keep-all for the replay: the writer never discards a message before every matched
+subscription has acknowledged it, and a subscriber whose queue is full is served again by
+the reliable protocol once it has taken messages (measured: a subscriber blocked for 3 s
+while 100 000 messages were published at full speed still received every one). At the end
+the player waits until every message is acknowledged (``wait_for_all_acked``), then exits 0.
+Acknowledgment waits are not used between messages: Fast DDS readers acknowledge on the
+writer's periodic heartbeat (3 s), which would cap the replay far below real time.
 
-Parameters: ``bag``, ``rate``, ``wait_for_subscribers``, ``wait_timeout``, ``batch``,
-``ack_timeout``.
+``rate`` = 1.0 replays in real time (sim time follows wall time), 2.0 twice as fast, 0 as
+fast as the publishers and the reliable protocol go.
+
+Parameters: ``bag``, ``rate``, ``wait_for_subscribers``, ``wait_timeout``, ``ack_timeout``.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import time
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.publisher import Publisher
+from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
 from rcrid_nodes.bag import bag_info, iter_raw_messages
@@ -38,11 +43,10 @@ from rcrid_nodes.rawio import ConfigError, ParamSpec, RigError, StopRequest, dec
 
 PARAMS = (
     ParamSpec("bag", "", "bag directory (or .mcap file) to replay"),
-    ParamSpec("rate", 1.0, "replay speed factor; 0 = as fast as subscribers acknowledge", 0.0, 1000.0),
+    ParamSpec("rate", 1.0, "replay speed factor; 0 = as fast as possible, still lossless", 0.0, 1000.0),
     ParamSpec("wait_for_subscribers", 1, "matched subscriptions each stream topic needs before "
               "playing starts", 0, 1000),
     ParamSpec("wait_timeout", 30.0, "seconds to wait for the subscribers", 0.0, 3600.0),
-    ParamSpec("batch", 500, "messages published between acknowledgment waits", 1, 4000),
     ParamSpec("ack_timeout", 30.0, "seconds a subscriber may take to acknowledge", 0.1, 3600.0),
 )
 
@@ -69,12 +73,16 @@ class PlayerNode(Node):
                 raise ConfigError(f"player: bag {bag}: topic {topic}: {exc}") from exc
             qos = TOPIC_QOS.get(topic, LATCHED_QOS if entry["type"] == "std_msgs/msg/String"
                                 else EXPERIMENT_QOS)
+            if qos is not LATCHED_QOS:
+                qos = _keep_all_like(qos, int(entry["count"]))
             self.publishers_by_topic[topic] = self.create_publisher(msg_type, topic, qos)
             if qos is LATCHED_QOS:
                 latched.add(topic)
         self.synth_clock = TOPIC_CLOCK not in self.publishers_by_topic
         if self.synth_clock:
-            self.publishers_by_topic[TOPIC_CLOCK] = self.create_publisher(Clock, TOPIC_CLOCK, EXPERIMENT_QOS)
+            depth = max(int(e["count"]) for e in self.info["topics"].values()) if self.info["topics"] else 1
+            self.publishers_by_topic[TOPIC_CLOCK] = self.create_publisher(
+                Clock, TOPIC_CLOCK, _keep_all_like(EXPERIMENT_QOS, depth))
         # latched topics reach late joiners anyway; /clock is for whoever wants sim time
         self.stream_topics = [t for t in self.publishers_by_topic if t not in latched and t != TOPIC_CLOCK]
         self.published = 0
@@ -83,11 +91,10 @@ class PlayerNode(Node):
         """Wait for subscribers, replay every message, wait for the last acknowledgments."""
         if not self.wait_for_subscribers(stop):
             return False
-        rate, batch = self.params["rate"], self.params["batch"]
+        rate = self.params["rate"]
         t_wall0 = time.monotonic()
         t_log0 = None
         last_clock = -1
-        in_batch = 0
         for topic, log_ns, data in iter_raw_messages(self.params["bag"]):
             if stop.requested:
                 return False
@@ -102,10 +109,6 @@ class PlayerNode(Node):
                 last_clock = log_ns
             self.publishers_by_topic[topic].publish(data)
             self.published += 1
-            in_batch += 1
-            if in_batch >= batch:
-                self.wait_acked()
-                in_batch = 0
         self.wait_acked()
         elapsed = time.monotonic() - t_wall0
         span = (self.info["duration_ns"] or 0) * 1e-9
@@ -144,6 +147,12 @@ class PlayerNode(Node):
                     f"{self.params['ack_timeout']} s (parameter 'ack_timeout') after "
                     f"{self.published} messages"
                 )
+
+
+def _keep_all_like(qos: QoSProfile, count: int) -> QoSProfile:
+    """``qos`` with a history deep enough for every message of the topic in the bag."""
+    return QoSProfile(history=qos.history, depth=max(qos.depth, count + 1),
+                      reliability=qos.reliability, durability=qos.durability)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,0 +1,192 @@
+"""Identify the model set from recorded bags, offline (no ROS graph), and write the results.
+
+``rcrid analyze BAG [BAG ...] [--output DIR] [--config FILE]`` reads each bag with
+:func:`rcrid_nodes.bag.read_bag`, runs :func:`rcrid_nodes.pipeline.identify` (the same
+function the identification node runs) and writes ``results.json``, ``results.npz``,
+``summary.txt`` and the plots with ``Results.save``. Progress goes to stderr as a bar; the
+summary to stdout. Exit status 0 on success, 1 when a bag or the pipeline fails (the error
+names the bag, topic or stage), 2 on bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+#: Exit statuses.
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``analyze`` arguments to ``parser``."""
+    parser.add_argument("bags", nargs="+", metavar="BAG", help="bag directory or .mcap file")
+    parser.add_argument("--output", "-o", default=None, metavar="DIR",
+                        help="results folder (default: results/<name of the first bag>)")
+    parser.add_argument("--config", default=None, metavar="FILE",
+                        help="pipeline configuration (YAML or JSON; default: built-in defaults)")
+    parser.add_argument("--no-plots", action="store_true", help="write results.json/npz only")
+    parser.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+
+
+class ProgressBar:
+    """A one-line text progress bar for the pipeline's ``progress(stage, fraction)`` callback.
+
+    Parameters
+    ----------
+    stream : file
+        Where to draw (stderr); on a non-terminal stream one line per stage is written.
+    width : int
+        Bar width in characters.
+
+    """
+
+    def __init__(self, stream: TextIO = sys.stderr, width: int = 30) -> None:
+        self.stream = stream
+        self.width = width
+        self.tty = bool(getattr(stream, "isatty", lambda: False)())
+        self.t0 = time.monotonic()
+        self._last_stage = None
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        """Draw ``stage`` at ``fraction`` (0..1) of the whole computation."""
+        fraction = min(max(float(fraction), 0.0), 1.0)
+        filled = int(round(fraction * self.width))
+        text = (f"[{'#' * filled}{'.' * (self.width - filled)}] {100 * fraction:5.1f} % "
+                f"{time.monotonic() - self.t0:6.1f} s  {stage}")
+        if self.tty:
+            self.stream.write("\r" + text[:120].ljust(120))
+        elif stage != self._last_stage:
+            self.stream.write(text + "\n")
+        self._last_stage = stage
+        self.stream.flush()
+
+    def close(self) -> None:
+        """End the bar's line."""
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def load_config(path: str | Path) -> Any:
+    """Read a pipeline configuration file for :func:`rcrid_nodes.pipeline.identify`.
+
+    Parameters
+    ----------
+    path : str or Path
+        YAML or JSON file with the fields of ``PipelineConfig``.
+
+    Returns
+    -------
+    rcrid_nodes.pipeline.PipelineConfig
+        The configuration.
+
+    Raises
+    ------
+    ValueError
+        If the file does not parse, is not a mapping, or has unknown keys (named).
+    OSError
+        If the file cannot be read.
+
+    """
+    from rcrid_nodes import pipeline
+
+    if hasattr(pipeline, "load_config"):  # the pipeline's own loader validates best
+        return pipeline.load_config(path)
+    import dataclasses
+
+    import yaml
+
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        raise ValueError(f"config {p}: not valid YAML/JSON ({exc})") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ValueError(f"config {p}: must be a mapping of PipelineConfig fields")
+    known = {f.name for f in dataclasses.fields(pipeline.PipelineConfig)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"config {p}: unknown keys {unknown}; known: {sorted(known)}")
+    try:
+        return pipeline.PipelineConfig(**data)
+    except TypeError as exc:
+        raise ValueError(f"config {p}: {exc}") from None
+
+
+def analyze(bags: list[str], output: str | Path, config_path: str | None = None,
+            plots: bool = True, progress: Any = None) -> tuple[Any, dict[str, Path]]:
+    """Read ``bags``, identify, save to ``output``: the command without argument parsing.
+
+    Parameters
+    ----------
+    bags : list of str
+        Bag directories or ``.mcap`` files.
+    output : str or Path
+        Results folder.
+    config_path : str, optional
+        Pipeline configuration file.
+    plots : bool
+        Write the PNG figures too.
+    progress : callable, optional
+        ``progress(stage, fraction)``, also called while reading the bags.
+
+    Returns
+    -------
+    results : rcrid_nodes.results.Results
+        The results.
+    paths : dict
+        Files written.
+
+    Raises
+    ------
+    rcrid_nodes.errors.BagError
+        If a bag cannot be read (message names the bag).
+    ValueError
+        From the configuration or the pipeline.
+
+    """
+    from rcrid_nodes.bag import read_bag
+    from rcrid_nodes.pipeline import identify
+
+    config = load_config(config_path) if config_path else None
+    records = []
+    for bag in bags:
+        if progress:
+            progress(f"reading {bag}", 0.0)
+        records.append(read_bag(bag))
+        if progress:
+            progress(f"read {bag} ({records[-1].n_samples} samples)", 0.0)
+    results = identify(records, config, progress=progress)
+    paths = results.save(output, plots=plots)
+    return results, paths
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``rcrid analyze``; returns the exit status."""
+    from rcrid_nodes.results import format_summary
+
+    for bag in args.bags:
+        if not Path(bag).exists():
+            print(f"rcrid analyze: error: bag {bag}: no such file or directory", file=sys.stderr)
+            return EXIT_USAGE
+    output = Path(args.output) if args.output else Path("results") / Path(args.bags[0]).resolve().name
+    bar = None if args.quiet else ProgressBar(sys.stderr)
+    try:
+        results, paths = analyze(args.bags, output, args.config, plots=not args.no_plots, progress=bar)
+    except (ValueError, OSError) as exc:  # BagError, PlanError, config and pipeline errors
+        if bar:
+            bar.close()
+        print(f"rcrid analyze: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    if bar:
+        bar.close()
+    print(format_summary(results))
+    print(f"results: {output}")
+    for kind, path in paths.items():
+        print(f"  {kind:<10} {path}")
+    return EXIT_OK

@@ -1,0 +1,161 @@
+"""Control-relevant coprime-factor fit: Theorem 3, exactness at the true order, errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from rcrid_nodes.bag import ExperimentRecord
+from rcrid_nodes.controller import cexp
+from rcrid_nodes.factorizations import NotStabilizingError, closed_loop_poles, coinner_lcf
+from rcrid_nodes.fit import (
+    FitError,
+    OrderTooLowError,
+    control_relevant_criterion,
+    fit_control_relevant,
+    fit_plain_ls,
+)
+from rcrid_nodes.frf import (
+    CoprimeFactorFRF,
+    closed_loop_frf,
+    coprime_factor_frf,
+    true_coprime_factors,
+)
+from rcrid_nodes.lti import freqresp
+from rcrid_nodes.plan import plan_from_dict, plan_signal
+from rcrid_nodes.weights import default_weights
+from sim_plant.model import NoiseConfig, simulate_closed_loop, true_plant, true_plant_frf
+
+PLAN = Path(__file__).resolve().parents[1] / "rcrid_nodes" / "config" / "default_plan.yaml"
+FAST = {"n_starts": 1, "lawson_iterations": 2, "max_iter": 40}
+
+
+@pytest.fixture(scope="module")
+def setup():
+    C = cexp()
+    w = default_weights()
+    return C, w, coinner_lcf(C, w)
+
+
+@pytest.fixture(scope="module")
+def measured(setup):
+    C, w, lcf = setup
+    d = yaml.safe_load(PLAN.read_text())
+    d["experiments"] = [e for e in d["experiments"] if e["purpose"] == "identification"]
+    plan = plan_from_dict(d)
+    r = plan_signal(plan)
+    out = simulate_closed_loop(C, r, plan.conditions, NoiseConfig())
+    rec = ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=out["y"],
+                           u=out["u"], r1=r[:, 2:], r2=r[:, :2], source="simulated")
+    frf = closed_loop_frf(rec)
+    return frf, coprime_factor_frf(frf, lcf, w)
+
+
+@pytest.fixture(scope="module")
+def fitted(setup, measured):
+    C, w, lcf = setup
+    return fit_control_relevant(measured[1], lcf, w, C, n=8, **FAST)
+
+
+def _exact_data(setup, f):
+    """Noise-free [No; Do] of the true plant, eq. (11)."""
+    _, w, lcf = setup
+    ND = true_coprime_factors(true_plant_frf(f), f, lcf, w)
+    return CoprimeFactorFRF(f=f, lines=np.round(f).astype(int), NoDo=ND,
+                            cov=np.zeros((f.size, 8, 8)), var=np.zeros((f.size, 4, 2)), dof=3,
+                            T=np.zeros((f.size, 4, 4)))
+
+
+def _weighted(w, f, X, side):
+    n = X.shape[1] if side == "left" else X.shape[2]
+    M = np.zeros((f.size, n, n), dtype=complex)
+    a, b = (w.Wy, w.Wu) if side == "left" else (w.V2, w.V1)
+    M[:, :2, :2], M[:, 2:, 2:] = freqresp(a, f), freqresp(b, f)
+    return M @ X if side == "left" else X @ M
+
+
+def test_fit_result_is_a_stable_coprime_factorization(setup, fitted):
+    C, _, _ = setup
+    assert fitted.P_hat.nstates == 8 and np.all(np.asarray(fitted.P_hat.D) == 0)
+    assert max(abs(closed_loop_poles(fitted.P_hat, C))) < 1
+    for s in (fitted.N_hat, fitted.D_hat):
+        assert max(abs(np.linalg.eigvals(np.asarray(s.A)))) < 1
+    f = np.linspace(0.5, 1249.5, 3000)
+    P = freqresp(fitted.P_hat, f)
+    ND = freqresp(fitted.N_hat, f) @ np.linalg.inv(freqresp(fitted.D_hat, f))
+    np.testing.assert_allclose(ND, P, atol=1e-9 * abs(P).max())
+    assert fitted.n_lines == 1000 and fitted.iterations > 0 and fitted.starts == 1
+
+
+def test_theorem3_criteria_9_and_10_agree(setup, measured, fitted):
+    C, w, lcf = setup
+    frf, cf = measured
+    f = frf.f
+    # (9) from the measured closed-loop FRF T and T(P^, C)
+    crit9 = control_relevant_criterion(fitted.P_hat, frf.T, f, C, w)
+    # (10) from the coprime factors: measured [No; Do] and the realized N^, D^ of (12)
+    NDhat = np.concatenate([freqresp(fitted.N_hat, f), freqresp(fitted.D_hat, f)], axis=1)
+    crit10 = np.linalg.norm(_weighted(w, f, cf.NoDo - NDhat, "left"), ord=2, axis=(1, 2)).max()
+    assert abs(crit9 - crit10) <= 1e-6 * crit10
+    assert abs(fitted.criterion - crit10) <= 1e-6 * crit10
+    # and per frequency on a dense grid against the truth (11), not only the maximum
+    g = np.unique(np.concatenate([np.geomspace(0.2, 1249.0, 4000), np.arange(190, 230, 0.05)]))
+    Po = true_plant_frf(g)
+    Cf = freqresp(C, g)
+    CI = np.concatenate([Cf, np.broadcast_to(np.eye(2), (g.size, 2, 2))], axis=2)
+
+    def T(P):
+        S = np.linalg.inv(np.eye(2) + Cf @ P)
+        return np.concatenate([P @ S, S], axis=1) @ CI
+
+    e9 = np.linalg.norm(_weighted(w, g, _weighted(w, g, T(Po) - T(freqresp(fitted.P_hat, g)),
+                                                  "left"), "right"), ord=2, axis=(1, 2))
+    NDo = true_coprime_factors(Po, g, lcf, w)
+    NDh = np.concatenate([freqresp(fitted.N_hat, g), freqresp(fitted.D_hat, g)], axis=1)
+    e10 = np.linalg.norm(_weighted(w, g, NDo - NDh, "left"), ord=2, axis=(1, 2))
+    np.testing.assert_allclose(e9, e10, rtol=1e-6)
+
+
+def test_noise_free_true_order_reaches_numerical_zero(setup):
+    C, w, lcf = setup
+    f = np.arange(1.0, 1001.0)
+    data = _exact_data(setup, f)
+    order8 = fit_control_relevant(data, lcf, w, C, n=8, **FAST)
+    n_true = true_plant().nstates  # 20: 4 rigid-body + 14 flexible + 2 delay states
+    exact = fit_control_relevant(data, lcf, w, C, n=n_true, n_starts=1, lawson_iterations=0,
+                                 max_iter=5)
+    assert order8.criterion > 1e-3
+    assert exact.criterion < 1e-6 * order8.criterion, (exact.criterion, order8.criterion)
+
+
+def test_control_relevant_beats_plain_least_squares(setup, measured, fitted):
+    C, w, _ = setup
+    frf, _ = measured
+    plain = fit_plain_ls(frf.plant, frf.f, n=8, max_iter=60)
+    crit_cr = control_relevant_criterion(fitted.P_hat, frf.T, frf.f, C, w)
+    crit_ls = control_relevant_criterion(plain.P_hat, frf.T, frf.f, C, w)
+    assert crit_cr < crit_ls
+    # the baseline does what it claims: its unweighted plant error is below the
+    # control-relevant model's
+    rms_cr = np.sqrt(np.mean(np.abs(frf.plant - freqresp(fitted.P_hat, frf.f)) ** 2))
+    assert plain.rms_error < rms_cr
+
+
+def test_bad_fit_input(setup, measured):
+    C, w, lcf = setup
+    _, cf = measured
+    with pytest.raises(OrderTooLowError, match=r"n = 3 is below the 4 integrating"):
+        fit_control_relevant(cf, lcf, w, C, n=3)
+    with pytest.raises(OrderTooLowError, match=r"n = 1 is below the 2 integrating"):
+        fit_plain_ls(cf.NoDo[:, :2], cf.f, n=1, rigid_body_poles=2)
+    bad = CoprimeFactorFRF(f=cf.f, lines=cf.lines, NoDo=np.where(np.arange(cf.f.size)[:, None, None]
+                                                                 == 7, np.nan, cf.NoDo),
+                           cov=cf.cov, var=cf.var, dof=cf.dof, T=cf.T)
+    with pytest.raises(FitError, match="NaN"):
+        fit_control_relevant(bad, lcf, w, C, n=8)
+    # a controller that does not stabilize any model that fits the data (sign flipped)
+    with pytest.raises(NotStabilizingError, match="does not stabilize any fitted order-8 model"):
+        fit_control_relevant(cf, lcf, w, -C, n=8, n_starts=1, lawson_iterations=0, max_iter=3)

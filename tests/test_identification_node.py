@@ -1,0 +1,195 @@
+"""Identification node + player as processes: replayed results equal the offline ones.
+
+The reference bag is written in the test session with BagWriter from the offline closed
+loop of sim_plant (same messages the rig records), for a mini plan of 7000 samples: two
+identification experiments (r1_x, r1_y) and two validation experiments on another
+operating condition. The player replays it at full speed to the identification node; a
+third process collects the latched result topics. Everything published must equal
+``pipeline.identify([read_bag(bag)])`` bit for bit: the node builds its ExperimentRecord
+from the very bytes read_bag decodes (struct vs numpy decode of the same IEEE doubles), so
+the pipeline gets identical inputs and runs the same code.
+"""
+
+from __future__ import annotations
+
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from rcrid_nodes.bag import BagWriter, read_bag
+from rcrid_nodes.cdr import encode_clock, encode_string, encode_xy_stamped
+from rcrid_nodes.controller import cexp, controller_to_json
+from rcrid_nodes.lti import TS_NS
+from rcrid_nodes.plan import load_plan, plan_signal
+from rcrid_nodes.qos import RECORDED_TOPICS
+from rcrid_nodes.result_msgs import ARRAY_TOPICS, MODEL_TOPICS, SCALAR_TOPICS
+
+VENV_BIN = Path(sys.executable).parent
+
+MINI_PLAN = {
+    "name": "mini",
+    "description": "test plan: 2 identification + 2 validation experiments, 7000 samples",
+    "sample_time": 0.0004,
+    "period_samples": 500,
+    "experiments": [
+        {"name": f"id_{ch}", "purpose": "identification", "condition": "nominal", "excite": [ch],
+         "signs": [1], "grid": {"type": "all", "f_min": 5.0, "f_max": 1000.0},
+         "amplitude": {"type": "flat", "rms": 2.0}, "periods": 2, "transient_periods": 1, "seed": 1}
+        for ch in ("r1_x", "r1_y")
+    ] + [
+        {"name": f"val_x_far_{ch}", "purpose": "validation", "condition": "x_far", "excite": [ch],
+         "signs": [1], "period_samples": 1000, "grid": {"type": "odd", "f_min": 2.5, "f_max": 1000.0},
+         "amplitude": {"type": "flat", "rms": 2.0}, "periods": 1, "transient_periods": 1, "seed": 2}
+        for ch in ("r1_x", "r1_y")
+    ],
+}
+
+#: Collects the latched result topics and every status; pickles (summary, arrays, statuses).
+RESULT_SUBSCRIBER = r"""
+import pickle, sys, time
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcrid_nodes.qos import LATCHED_QOS
+from rcrid_nodes import result_msgs
+out, timeout = sys.argv[1], float(sys.argv[2])
+rclpy.init()
+node = rclpy.create_node("result_listener")
+got, statuses = {}, []
+for topic, msg_type in result_msgs.RESULT_TOPICS.items():
+    node.create_subscription(msg_type, topic, lambda m, t=topic: got.__setitem__(t, m), LATCHED_QOS)
+def on_status(m):
+    s = m.status[0]
+    statuses.append((int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else int(s.level),
+                     {kv.key: kv.value for kv in s.values}, s.message))
+node.create_subscription(DiagnosticArray, result_msgs.TOPIC_STATUS, on_status, LATCHED_QOS)
+print("READY", flush=True)
+deadline = time.monotonic() + timeout
+def finished():
+    return (len(got) == len(result_msgs.RESULT_TOPICS)
+            or (statuses and statuses[-1][1].get("state") == "error"))
+while not finished() and time.monotonic() < deadline:
+    rclpy.spin_once(node, timeout_sec=0.1)
+end = time.monotonic() + 1.0  # anything published after an error would show up here
+while time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+result = None
+if len(got) == len(result_msgs.RESULT_TOPICS):
+    result = result_msgs.messages_to_results(got)
+with open(out, "wb") as fh:
+    pickle.dump((result, sorted(got), statuses), fh)
+node.destroy_node(); rclpy.try_shutdown()
+"""
+
+
+def write_reference_bag(bag_dir: Path, plan_path: Path, drop: tuple[str, int] | None = None) -> None:
+    """Write the bag the rig would record for ``plan_path``, from the offline closed loop.
+
+    ``drop = (topic, k)`` leaves sample ``k`` of ``topic`` out (a lost message).
+    """
+    from sim_plant.model import NoiseConfig, simulate_closed_loop
+
+    plan = load_plan(plan_path)
+    controller = cexp()
+    r = plan_signal(plan)
+    sim = simulate_closed_loop(controller, r, plan.conditions, NoiseConfig())
+    signals = {"/stage/y": sim["y"], "/stage/u": sim["u"], "/excitation/r1": r[:, 2:],
+               "/excitation/r2": r[:, :2]}
+    with BagWriter(bag_dir, dict(RECORDED_TOPICS)) as w:
+        w.write("/experiment/plan", 0, encode_string(plan.to_json()))
+        w.write("/controller/cexp", 0, encode_string(controller_to_json(controller)))
+        for k in range(plan.total_samples):
+            t = k * TS_NS
+            w.write("/clock", t, encode_clock(k))
+            for topic, values in signals.items():
+                if drop != (topic, k):
+                    w.write(topic, t, encode_xy_stamped(k, float(values[k, 0]), float(values[k, 1])))
+
+
+@pytest.fixture(scope="module")
+def reference_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A short reference bag (mini plan, 7000 samples, 35 002 messages)."""
+    d = tmp_path_factory.mktemp("reference")
+    plan_path = d / "mini_plan.yaml"
+    plan_path.write_text(yaml.safe_dump(MINI_PLAN))
+    write_reference_bag(d / "mini", plan_path)
+    return d / "mini"
+
+
+def _replay(bag: Path, tmp_path: Path, ros_env: dict[str, str], timeout: float = 300.0):
+    """Run listener, identification node and player; return their outcomes."""
+    out = tmp_path / "listener.pkl"
+    listener = subprocess.Popen([sys.executable, "-c", RESULT_SUBSCRIBER, str(out), str(timeout)],
+                                env=ros_env, stdout=subprocess.PIPE, text=True)
+    node = None
+    try:
+        assert listener.stdout.readline().strip() == "READY"
+        node = subprocess.Popen(
+            [str(VENV_BIN / "identification_node"), "--ros-args", "-p", f"results_dir:={tmp_path / 'live'}",
+             "-p", f"source:={bag}", "-p", "exit_when_done:=true", "-p", "status_period:=0.2"],
+            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        player = subprocess.run(
+            [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}", "-p", "rate:=0.0",
+             "-p", "wait_for_subscribers:=1"],
+            env=ros_env, capture_output=True, text=True, timeout=120,
+        )
+        assert player.returncode == 0, player.stderr
+        node_out, node_err = node.communicate(timeout=timeout)
+        assert listener.wait(timeout=60) == 0
+    finally:
+        for p in (listener, node):
+            if p is not None and p.poll() is None:
+                p.kill()
+    with out.open("rb") as fh:
+        result, topics, statuses = pickle.load(fh)
+    return node.returncode, node_err, result, topics, statuses
+
+
+def test_replayed_results_equal_offline(reference_bag: Path, tmp_path: Path, ros_env: dict[str, str]) -> None:
+    from rcrid_nodes.pipeline import identify
+    from rcrid_nodes.results import Results
+
+    offline = identify([read_bag(reference_bag)])
+    code, err, result, _topics, statuses = _replay(reference_bag, tmp_path, ros_env)
+    assert code == 0, err
+    assert result is not None, f"no complete results; last status {statuses[-1] if statuses else None}"
+    summary, arrays = result
+    states = [s[1]["state"] for s in statuses]
+    assert "collecting" in states and "identifying" in states and states[-1] == "done", states
+    assert summary["complete"] is True
+    # scalars: bit-equal
+    for topic, key in SCALAR_TOPICS.items():
+        assert summary[key] == offline.summary[key], topic
+    for key in ("order", "n_lines", "plan", "criterion", "gamma_unfalsified"):
+        if key in offline.summary:
+            assert summary[key] == offline.summary[key], key
+    # arrays and models: bit-equal (array_equal, NaN/inf in the same places)
+    names = [k for k, _ in ARRAY_TOPICS.values()] + [f"{m}_{x}" for m in MODEL_TOPICS.values() for x in "ABCD"]
+    for name in names:
+        want = np.asarray(offline.arrays[name])
+        assert arrays[name].shape == want.shape, name
+        np.testing.assert_array_equal(arrays[name], want, err_msg=name)
+    # the files the node wrote hold the same numbers
+    live = Results.load(tmp_path / "live")
+    for name in names:
+        np.testing.assert_array_equal(live.arrays[name], offline.arrays[name], err_msg=name)
+    assert live.summary["gamma"] == offline.summary["gamma"]
+
+
+def test_lost_sample_is_an_error_and_nothing_is_published(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    plan_path = tmp_path / "plan.yaml"
+    plan_path.write_text(yaml.safe_dump(MINI_PLAN))
+    bag = tmp_path / "gap"
+    write_reference_bag(bag, plan_path, drop=("/stage/u", 1234))
+    code, err, result, topics, statuses = _replay(bag, tmp_path, ros_env, timeout=120)
+    assert code == 1
+    assert result is None and topics == [], f"results published despite the gap: {topics}"
+    level, values, message = statuses[-1]
+    assert level == 2 and values["state"] == "error"
+    assert "/stage/u" in message and "1234" in message, message
+    assert "/stage/u" in err and "1234" in err

@@ -1,0 +1,187 @@
+"""The lockstep rig through real node processes over DDS (short plan, a few thousand samples).
+
+- determinism and no loss: y, u, r1, r2 in the bag equal the independent offline closed-loop
+  simulation (``sim_plant.model.simulate_closed_loop``) to 1e-9 relative, every topic's
+  sample index runs 0..N-1 (``/clock`` 0..N);
+- the bag opens with rosbags' AnyReader and with mcap's reader, counts agree with
+  metadata.yaml;
+- faults: a node killed mid-run or stopped (stall) is named by the runner, which fails;
+  bad parameters are refused by the node with the valid range in the message.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import struct
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from conftest import _claim_domain
+
+from rcrid_nodes.bag import read_bag
+from rcrid_nodes.experiment import (
+    ExperimentError,
+    Progress,
+    check_params_file,
+    config_path,
+    run_experiment,
+)
+from rcrid_nodes.lti import TS_NS
+from rcrid_nodes.plan import load_plan, plan_signal
+from rcrid_nodes.qos import RECORDED_TOPICS
+from sim_plant.model import NoiseConfig, simulate_closed_loop
+
+SHORT_PLAN = config_path("short_plan.yaml")
+RIG_PARAMS = config_path("rig.yaml")
+
+
+@pytest.fixture(scope="module")
+def rig_run(tmp_path_factory: pytest.TempPathFactory):
+    """One run of the short plan through the four node processes."""
+    domain, lock = _claim_domain()
+    try:
+        bag = tmp_path_factory.mktemp("rig") / "bags" / "short"
+        run = run_experiment(SHORT_PLAN, bag, domain_id=domain, stall_timeout=10.0)
+    finally:
+        lock.close()
+    assert run.ok, run.error
+    return run
+
+
+def _mcap_messages(bag: Path) -> dict[str, list[bytes]]:
+    from mcap.reader import make_reader
+
+    out: dict[str, list[bytes]] = {}
+    with open(next(bag.glob("*.mcap")), "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            out.setdefault(channel.topic, []).append(message.data)
+    return out
+
+
+def test_bag_equals_offline_closed_loop(rig_run) -> None:
+    rec = read_bag(rig_run.bag_dir)
+    plan = load_plan(SHORT_PLAN)
+    n = plan.total_samples
+    assert rec.plan.to_json() == plan.to_json()
+    np.testing.assert_array_equal(rec.k, np.arange(n))
+    r = plan_signal(plan)
+    np.testing.assert_array_equal(rec.r2, r[:, :2])
+    np.testing.assert_array_equal(rec.r1, r[:, 2:])
+    p = yaml.safe_load(RIG_PARAMS.read_text())["plant_node"]["ros__parameters"]
+    noise = NoiseConfig(p["measurement_std"], p["disturbance_std"], p["seed"])
+    truth = simulate_closed_loop(rec.controller, r, plan.conditions, noise)
+    for name in ("y", "u"):
+        got, want = getattr(rec, name), truth[name]
+        scale = float(np.max(np.abs(want)))
+        assert scale > 0, f"{name} is identically zero: the test would be vacuous"
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * scale, err_msg=name)
+
+
+def test_every_topic_contiguous(rig_run) -> None:
+    n = load_plan(SHORT_PLAN).total_samples
+    msgs = _mcap_messages(rig_run.bag_dir)
+    assert set(msgs) == set(RECORDED_TOPICS)
+    for topic, data in msgs.items():
+        if topic in ("/experiment/plan", "/controller/cexp"):
+            assert len(data) == 1, topic
+            continue
+        ns = np.array([sec * 1_000_000_000 + nsec for sec, nsec in
+                       (struct.unpack_from("<iI", d, 4) for d in data)])
+        assert np.all(ns % TS_NS == 0), topic
+        expected = np.arange(n + 1 if topic == "/clock" else n)
+        np.testing.assert_array_equal(ns // TS_NS, expected, err_msg=topic)
+
+
+def test_bag_opens_with_rosbags_and_mcap(rig_run) -> None:
+    from rosbags.highlevel import AnyReader
+
+    meta = yaml.safe_load((rig_run.bag_dir / "metadata.yaml").read_text())
+    info = meta["rosbag2_bagfile_information"]
+    assert info["version"] == 9
+    meta_counts = {t["topic_metadata"]["name"]: t["message_count"]
+                   for t in info["topics_with_message_count"]}
+    with AnyReader([rig_run.bag_dir]) as reader:
+        rb_counts = Counter(conn.topic for conn, _t, _raw in reader.messages())
+        # decode one message of every topic with rosbags' own deserializer
+        seen = set()
+        for conn, _t, raw in reader.messages():
+            if conn.topic not in seen:
+                reader.deserialize(raw, conn.msgtype)
+                seen.add(conn.topic)
+    mcap_counts = {t: len(v) for t, v in _mcap_messages(rig_run.bag_dir).items()}
+    assert dict(rb_counts) == meta_counts == mcap_counts
+    assert sum(meta_counts.values()) == info["message_count"]
+    n = load_plan(SHORT_PLAN).total_samples
+    assert meta_counts["/stage/y"] == n
+
+
+def _long_plan(tmp_path: Path) -> Path:
+    """A plan long enough (25000 samples) that a fault is injected mid-run."""
+    d = yaml.safe_load(SHORT_PLAN.read_text())
+    d["experiments"][0]["periods"] = 49
+    path = tmp_path / "long_plan.yaml"
+    path.write_text(yaml.safe_dump(d))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("node", "sig", "expect"),
+    [
+        ("controller_node", signal.SIGKILL, "controller_node exited with status -9"),
+        ("recorder_node", signal.SIGKILL, "recorder_node exited with status -9"),
+        ("controller_node", signal.SIGSTOP, "controller_node stalled: no heartbeat"),
+        ("plant_node", signal.SIGSTOP, "plant_node stalled: no heartbeat"),
+    ],
+    ids=["kill-controller", "kill-recorder", "stall-controller", "stall-plant"],
+)
+def test_runner_names_faulty_node(tmp_path: Path, ros_domain: int, node: str, sig: int,
+                                  expect: str) -> None:
+    hit: dict[str, int] = {}
+
+    def inject(p: Progress) -> None:
+        if not hit and p.done > 200:
+            hit["at"] = p.done
+            os.kill(p.pids[node], sig)
+
+    run = run_experiment(_long_plan(tmp_path), tmp_path / "bags" / "fault",
+                         domain_id=ros_domain, stall_timeout=2.0, progress=inject)
+    assert hit, "the fault was never injected (run finished too fast?)"
+    assert not run.ok
+    assert expect in run.error, run.error
+    assert run.samples_done < run.total_samples
+    # every node process is gone afterwards
+    assert all(code is not None for code in run.exit_codes.values()), run.exit_codes
+
+
+def _node(module: str, env: dict[str, str], *params: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", module, "--ros-args"]
+    for p in params:
+        cmd += ["-p", p]
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60)
+
+
+def test_node_refuses_out_of_range_parameter(ros_env: dict[str, str]) -> None:
+    res = _node("sim_plant.plant_node", ros_env, "disturbance_std:=-1.0")
+    assert res.returncode == 2, res.stderr
+    assert "plant_node" in res.stderr and "disturbance_std" in res.stderr
+    assert "[0.0, 100.0]" in res.stderr
+
+
+def test_node_refuses_unknown_parameter(ros_env: dict[str, str]) -> None:
+    res = _node("rcrid_nodes.nodes.excitation_node", ros_env, "leed:=3")
+    assert res.returncode == 2, res.stderr
+    assert "unknown parameter(s) ['leed']" in res.stderr
+
+
+def test_params_file_with_unknown_node_is_refused(tmp_path: Path) -> None:
+    bad = tmp_path / "rig.yaml"
+    bad.write_text("plant_nod:\n  ros__parameters:\n    seed: 1\n")
+    with pytest.raises(ExperimentError, match="unknown node 'plant_nod'"):
+        check_params_file(bad)
+    check_params_file(RIG_PARAMS)  # the packaged one is fine
