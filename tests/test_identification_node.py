@@ -1,7 +1,7 @@
 """Identification node + player as processes: replayed results equal the offline ones.
 
 The reference bag is written in the test session with BagWriter from the offline closed
-loop of sim_plant (same messages the rig records), for a mini plan of 7000 samples: two
+loop of sim_plant (same messages the rig records), for a mini plan of 9000 samples: two
 identification experiments (r1_x, r1_y) and two validation experiments on another
 operating condition. The player replays it at full speed to the identification node; a
 third process collects the latched result topics. Everything published must equal
@@ -33,7 +33,7 @@ VENV_BIN = Path(sys.executable).parent
 
 MINI_PLAN = {
     "name": "mini",
-    "description": "test plan: 2 identification + 2 validation experiments, 7000 samples",
+    "description": "test plan: 2 identification + 2 validation experiments, 9000 samples",
     "sample_time": 0.0004,
     "period_samples": 500,
     "experiments": [
@@ -44,7 +44,7 @@ MINI_PLAN = {
     ] + [
         {"name": f"val_x_far_{ch}", "purpose": "validation", "condition": "x_far", "excite": [ch],
          "signs": [1], "period_samples": 1000, "grid": {"type": "odd", "f_min": 2.5, "f_max": 1000.0},
-         "amplitude": {"type": "flat", "rms": 2.0}, "periods": 1, "transient_periods": 1, "seed": 2}
+         "amplitude": {"type": "flat", "rms": 2.0}, "periods": 2, "transient_periods": 1, "seed": 2}
         for ch in ("r1_x", "r1_y")
     ],
 }
@@ -64,6 +64,8 @@ for topic, msg_type in result_msgs.RESULT_TOPICS.items():
     node.create_subscription(msg_type, topic, lambda m, t=topic: got.__setitem__(t, m), LATCHED_QOS)
 def on_status(m):
     s = m.status[0]
+    if not statuses:
+        print("SEEN", flush=True)  # the node is discovered: the test may start the player
     statuses.append((int.from_bytes(s.level, "little") if isinstance(s.level, bytes) else int(s.level),
                      {kv.key: kv.value for kv in s.values}, s.message))
 node.create_subscription(DiagnosticArray, result_msgs.TOPIC_STATUS, on_status, LATCHED_QOS)
@@ -112,7 +114,7 @@ def write_reference_bag(bag_dir: Path, plan_path: Path, drop: tuple[str, int] | 
 
 @pytest.fixture(scope="module")
 def reference_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A short reference bag (mini plan, 7000 samples, 35 002 messages)."""
+    """A short reference bag (mini plan, 9000 samples, 45 002 messages)."""
     d = tmp_path_factory.mktemp("reference")
     plan_path = d / "mini_plan.yaml"
     plan_path.write_text(yaml.safe_dump(MINI_PLAN))
@@ -133,6 +135,7 @@ def _replay(bag: Path, tmp_path: Path, ros_env: dict[str, str], timeout: float =
              "-p", f"source:={bag}", "-p", "exit_when_done:=true", "-p", "status_period:=0.2"],
             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
+        assert listener.stdout.readline().strip() == "SEEN"
         player = subprocess.run(
             [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}", "-p", "rate:=0.0",
              "-p", "wait_for_subscribers:=1"],

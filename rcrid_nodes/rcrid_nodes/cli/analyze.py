@@ -85,37 +85,16 @@ def load_config(path: str | Path) -> Any:
 
     Raises
     ------
-    ValueError
-        If the file does not parse, is not a mapping, or has unknown keys (named).
+    rcrid_nodes.pipeline.PipelineError
+        If the file does not parse, is not a mapping, has unknown keys or out-of-range
+        values (named, with the valid range).
     OSError
-        If the file cannot be read.
+        If the file does not exist or cannot be read.
 
     """
-    from rcrid_nodes import pipeline
+    from rcrid_nodes.pipeline import PipelineConfig
 
-    if hasattr(pipeline, "load_config"):  # the pipeline's own loader validates best
-        return pipeline.load_config(path)
-    import dataclasses
-
-    import yaml
-
-    p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        raise ValueError(f"config {p}: not valid YAML/JSON ({exc})") from None
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ValueError(f"config {p}: must be a mapping of PipelineConfig fields")
-    known = {f.name for f in dataclasses.fields(pipeline.PipelineConfig)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ValueError(f"config {p}: unknown keys {unknown}; known: {sorted(known)}")
-    try:
-        return pipeline.PipelineConfig(**data)
-    except TypeError as exc:
-        raise ValueError(f"config {p}: {exc}") from None
+    return PipelineConfig.from_yaml(path)  # YAML is a superset of JSON
 
 
 def analyze(bags: list[str], output: str | Path, config_path: str | None = None,

@@ -1,0 +1,321 @@
+"""The identification pipeline: recorded experiments in, robust-control-relevant model set out.
+
+One function, :func:`identify`, serves the identification node (live or replayed data)
+and the offline command ``rcrid analyze``; there is no second copy. Steps (paper
+Sections III-V):
+
+1. weights ``W = diag(Wy, Wu)``, ``V = diag(V2, V1)`` and the factorizations of Cexp:
+   the co-inner LCF ``{Ne~, De~}`` of ``[C V2, V1]`` and the (Wu, Wy)-normalized RCF
+   ``{Nc, Dc}`` (14);
+2. closed-loop FRF of the identification experiments and ``[No; Do] = T V Ne~^*``
+   (Theorem 3);
+3. order-n control-relevant coprime-factor fit (10) giving ``P^ = N^ D^^-1`` with the
+   structure (12);
+4. gamma from the validation experiments (other lines, other operating conditions);
+5. ``J(P^, Cexp)``, the bound ``J(P^, Cexp) + gamma`` (Theorem 6) and ``J_WC`` (mu);
+6. guaranteed gain bounds of the dual-Youla set (13) on a dense grid: elementwise
+   (Corollaries 11, 15) and singular values (Theorems 10, 14).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rcrid_nodes.errors import RcridError
+from rcrid_nodes.lti import TS, freqresp
+
+#: Progress callback: ``progress(stage, fraction_done)`` with ``fraction_done`` in [0, 1].
+Progress = Callable[[str, float], None]
+
+
+class PipelineError(RcridError):
+    """The recorded experiments cannot produce a model set (message says why)."""
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Options of :func:`identify` (YAML keys of the same names; unknown keys refused).
+
+    Attributes
+    ----------
+    order : int
+        McMillan degree ``n`` of ``P^`` (paper: 8).
+    rigid_body_poles : int
+        Integrating poles the model must hold (double integrator per axis).
+    n_starts, lawson_iterations : int
+        Fit effort: subspace starts and Lawson reweighting steps towards the H-inf norm.
+    confidence : float
+        Confidence level of the FRF noise accounting in gamma.
+    weights_file : str or None
+        YAML weights (``config/weights.yaml`` format); ``None``: the default loop-shaping
+        weights aimed at 90 Hz.
+    n_bound_frequencies : int
+        Log-spaced frequencies of the gain-bound grid.
+    f_bounds_min, f_bounds_max : float
+        Range of that grid [Hz].
+    """
+
+    order: int = 8
+    rigid_body_poles: int = 4
+    n_starts: int = 3
+    lawson_iterations: int = 10
+    confidence: float = 0.95
+    weights_file: str | None = None
+    n_bound_frequencies: int = 2000
+    f_bounds_min: float = 0.5
+    f_bounds_max: float = 1249.0
+
+    def __post_init__(self) -> None:
+        def bad(key: str, msg: str) -> None:
+            raise PipelineError(f"pipeline config: {key}: {msg}")
+
+        for key, lo, hi in (("order", 1, 200), ("rigid_body_poles", 0, 200), ("n_starts", 1, 20),
+                            ("lawson_iterations", 0, 200), ("n_bound_frequencies", 2, 100_000)):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                bad(key, f"must be an integer, got {v!r}")
+            if not lo <= v <= hi:
+                bad(key, f"must be in [{lo}, {hi}], got {v}")
+        for key in ("confidence", "f_bounds_min", "f_bounds_max"):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                bad(key, f"must be a finite number, got {v!r}")
+        if not 0.0 < self.confidence < 1.0:
+            bad("confidence", f"must be in (0, 1), got {self.confidence}")
+        if not 0.0 < self.f_bounds_min < self.f_bounds_max < 0.5 / TS:
+            bad("f_bounds_min/f_bounds_max",
+                f"need 0 < f_bounds_min < f_bounds_max < {0.5 / TS:g} Hz, got "
+                f"{self.f_bounds_min}, {self.f_bounds_max}")
+        if self.order < self.rigid_body_poles:
+            bad("order", f"{self.order} is below rigid_body_poles = {self.rigid_body_poles}")
+        if self.weights_file is not None and not isinstance(self.weights_file, str):
+            bad("weights_file", f"must be a path string, got {self.weights_file!r}")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> PipelineConfig:
+        """Config from a mapping; unknown keys are refused with the valid ones listed."""
+        if not isinstance(d, dict):
+            raise PipelineError(f"pipeline config must be a mapping, got {type(d).__name__}")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise PipelineError(f"pipeline config: unknown keys {unknown}; allowed: {sorted(names)}")
+        return cls(**d)
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> PipelineConfig:
+        """Config from a YAML file (see ``config/pipeline.yaml``)."""
+        import yaml
+
+        p = Path(path)
+        if not p.is_file():
+            raise FileNotFoundError(f"pipeline config file not found: {p}")
+        try:
+            d = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise PipelineError(f"pipeline config {p}: not valid YAML ({exc})") from exc
+        return cls.from_dict(d)
+
+
+def _same_controller(a: Any, b: Any) -> bool:
+    return all(np.array_equal(np.asarray(getattr(a, m)), np.asarray(getattr(b, m)))
+               for m in "ABCD") and float(a.dt) == float(b.dt)
+
+
+def _ss_arrays(name: str, sys: Any) -> dict[str, np.ndarray]:
+    return {f"{name}_{m}": np.asarray(getattr(sys, m), dtype=float) for m in "ABCD"}
+
+
+def identify(
+    records: Sequence[Any],
+    config: PipelineConfig | None = None,
+    progress: Progress | None = None,
+) -> Any:
+    """Nominal model, gamma, performance numbers and gain bounds from recorded experiments.
+
+    Parameters
+    ----------
+    records : sequence of rcrid_nodes.bag.ExperimentRecord
+        Recorded runs (from bags or collected live), all with the same controller. One
+        of them holds the identification experiments; validation experiments may be in
+        any of them.
+    config : PipelineConfig, optional
+        Options; defaults to :class:`PipelineConfig()`.
+    progress : callable, optional
+        ``progress(stage, fraction)`` called as the work proceeds.
+
+    Returns
+    -------
+    rcrid_nodes.results.Results
+        Everything the node publishes and the command writes.
+
+    Raises
+    ------
+    PipelineError
+        No records, records from different controllers, no or several identification
+        groups, no validation experiment.
+    rcrid_nodes.errors.RcridError
+        Any named error of the steps (FRF, fit, model set).
+    """
+    from rcrid_nodes.factorizations import coinner_lcf, weighted_normalized_rcf
+    from rcrid_nodes.fit import fit_control_relevant
+    from rcrid_nodes.frf import closed_loop_frf, coprime_factor_frf
+    from rcrid_nodes.gain_bounds import elementwise_bounds, singular_value_bounds
+    from rcrid_nodes.model_set import ValidationData, dual_youla_lft, estimate_gamma
+    from rcrid_nodes.performance import worst_case_performance
+    from rcrid_nodes.results import Results
+    from rcrid_nodes.weights import Weights, default_weights
+
+    cfg = config or PipelineConfig()
+    report = progress or (lambda stage, fraction: None)
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    def stage_done(name: str, t0: float) -> float:
+        timings[name] = time.perf_counter() - t0
+        return time.perf_counter()
+
+    records = list(records)
+    if not records:
+        raise PipelineError("identify: no experiment records given")
+    C = records[0].controller
+    for r in records[1:]:
+        if not _same_controller(r.controller, C):
+            raise PipelineError(
+                f"identify: {r.source} was recorded with a different controller than "
+                f"{records[0].source}; a model set is defined for one Cexp")
+    id_records = [r for r in records if r.plan.by_purpose("identification")]
+    if len(id_records) != 1:
+        where = ", ".join(r.source for r in id_records) or "none of the records"
+        raise PipelineError(
+            f"identify: need exactly one record with identification experiments, found "
+            f"{len(id_records)} ({where})")
+    rec_id = id_records[0]
+    validation_groups = [(r, c) for r in records
+                         for c in dict.fromkeys(e.condition for e in r.plan.by_purpose("validation"))]
+    if not validation_groups:
+        raise PipelineError(
+            "identify: no validation experiments in the plan(s); gamma is quantified from "
+            "validation data on other lines / conditions (add experiments with "
+            "purpose: validation)")
+
+    # 1. weights and factorizations of Cexp
+    t0 = time.perf_counter()
+    report("factorizations", 0.0)
+    weights = Weights.from_yaml(cfg.weights_file) if cfg.weights_file else default_weights()
+    lcf = coinner_lcf(C, weights)
+    ncf = weighted_normalized_rcf(C, weights)
+    t0 = stage_done("factorizations", t0)
+
+    # 2. identification FRF and coprime factors from data (Theorem 3)
+    report("frf", 0.05)
+    frf_id = closed_loop_frf(rec_id, purpose="identification")
+    cf_id = coprime_factor_frf(frf_id, lcf, weights)
+    t0 = stage_done("frf", t0)
+
+    # 3. control-relevant fit (10) with structure (12)
+    report("fit", 0.1)
+    fit = fit_control_relevant(cf_id, lcf, weights, C, n=cfg.order,
+                               rigid_body_poles=cfg.rigid_body_poles, n_starts=cfg.n_starts,
+                               lawson_iterations=cfg.lawson_iterations)
+    t0 = stage_done("fit", t0)
+
+    # 4. gamma from validation experiments
+    report("gamma", 0.6)
+    validation = []
+    for r, condition in validation_groups:
+        frf_v = closed_loop_frf(r, purpose="validation", condition=condition)
+        cf_v = coprime_factor_frf(frf_v, lcf, weights)
+        validation.append(ValidationData.from_frf(f"{Path(r.source).name}:{condition}", frf_v, cf_v))
+    def response(sys: Any) -> Callable[[np.ndarray], np.ndarray]:
+        return lambda f_hz: freqresp(sys, f_hz)
+
+    gam = estimate_gamma(validation, *(response(s) for s in (fit.N_hat, fit.D_hat, ncf.Nc, ncf.Dc)),
+                         controller=response(C), confidence=cfg.confidence)
+    t0 = stage_done("gamma", t0)
+
+    # 5. performance: J(P^), Theorem 6 bound, exact worst case (mu)
+    report("performance", 0.7)
+    perf = worst_case_performance(fit.N_hat, fit.D_hat, ncf.Nc, ncf.Dc, C, weights, gam.gamma)
+    t0 = stage_done("performance", t0)
+
+    # 6. gain bounds of the set (Section IV) on a dense grid
+    report("gain bounds", 0.85)
+    f = np.geomspace(cfg.f_bounds_min, cfg.f_bounds_max, cfg.n_bound_frequencies)
+    Nh, Dh, Nc, Dc = (freqresp(s, f) for s in (fit.N_hat, fit.D_hat, ncf.Nc, ncf.Dc))
+    lft = dual_youla_lft(Nh, Dh, Nc, Dc, f)
+    elem = elementwise_bounds(lft, gam.gamma)
+    sv = singular_value_bounds(lft, gam.gamma)
+    P_nom = freqresp(fit.P_hat, f)
+    t0 = stage_done("gain bounds", t0)
+
+    def rel_gap(bound: np.ndarray, attained: np.ndarray) -> float:
+        ok = np.isfinite(bound) & (bound > 0)
+        if not np.any(ok):
+            return 0.0
+        return float(np.max(np.abs(attained[ok] - bound[ok]) / bound[ok]))
+
+    arrays: dict[str, np.ndarray] = {
+        "f_grid": f,
+        "P_nominal": P_nom,
+        "sv_nominal": np.linalg.svd(P_nom, compute_uv=False),
+        "alpha_elem": elem.alpha, "beta_elem": elem.beta,
+        "alpha_sv": sv.alpha, "beta_sv": sv.beta,
+        "du_alpha_sv": sv.du_alpha, "du_beta_sv": sv.du_beta,
+        "frf_f": np.asarray(frf_id.f, float), "frf_P": frf_id.plant, "frf_T": frf_id.T,
+        "frf_NoDo": cf_id.NoDo,
+        "fit_criterion_per_line": np.asarray(fit.criterion_per_line, float),
+        "gamma_f": gam.f_hz, "gamma_sigma": gam.sigma, "gamma_radius": gam.radius,
+        "gamma_record": gam.record,
+        "J_nominal_f": perf.j_nominal.f_hz, "J_nominal_values": perf.j_nominal.per_frequency,
+        "J_wc_f": perf.j_worst_case.f_hz, "J_wc_values": perf.j_worst_case.per_frequency,
+    }
+    for name, sys in (("P_hat", fit.P_hat), ("N_hat", fit.N_hat), ("D_hat", fit.D_hat),
+                      ("Nc", ncf.Nc), ("Dc", ncf.Dc), ("Cexp", C)):
+        arrays.update(_ss_arrays(name, sys))
+
+    j_nom = float(perf.j_nominal.value)
+    summary: dict[str, Any] = {
+        "plan": rec_id.plan.name,
+        "sources": [str(r.source) for r in records],
+        "sample_time": TS,
+        "order": int(fit.order),
+        "n_lines": int(fit.n_lines),
+        "identification_experiments": list(frf_id.experiments),
+        "validation_groups": [v.name for v in validation],
+        "criterion": float(fit.criterion),
+        "fit": {"iterations": int(fit.iterations), "starts": int(fit.starts),
+                "lawson_iterations": int(fit.lawson_iterations), "best_start": fit.best_start,
+                "wall_time": float(fit.wall_time)},
+        "gamma": float(gam.gamma),
+        "gamma_unfalsified": float(gam.gamma_unfalsified),
+        "gamma_per_record": list(gam.per_record),
+        "confidence": float(gam.confidence),
+        "J_nominal": j_nom,
+        "J_nominal_grid": perf.j_nominal.grid,
+        "J_bound": float(perf.bound),
+        "J_wc": float(perf.j_worst_case.value),
+        "J_wc_grid": perf.j_worst_case.grid,
+        "gamma_over_J": float(gam.gamma / j_nom) if j_nom > 0 else math.inf,
+        "max_inner_defect": float(perf.max_inner_defect),
+        "n_bound_frequencies": int(f.size),
+        "bound_grid": f"{f.size} log-spaced frequencies {f[0]:.3g}-{f[-1]:.5g} Hz",
+        "bound_attainment_gap": {
+            "elementwise_alpha": rel_gap(elem.alpha, elem.alpha_attained),
+            "elementwise_beta": rel_gap(elem.beta, elem.beta_attained),
+            "sv_alpha": rel_gap(sv.alpha, sv.alpha_attained),
+            "sv_beta": rel_gap(sv.beta, sv.beta_attained),
+        },
+        "config": asdict(cfg),
+        "timings": timings,
+    }
+    summary["time_total"] = time.perf_counter() - t_start
+    report("done", 1.0)
+    return Results(summary=summary, arrays=arrays)

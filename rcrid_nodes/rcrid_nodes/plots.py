@@ -1,0 +1,154 @@
+"""Bode magnitude diagrams of model sets: analogues of the paper's Fig. 5 and Fig. 6.
+
+PNG files through matplotlib's Agg backend (no display needed). Magnitudes in dB,
+frequency in Hz on a log axis. Infinite upper bounds are shaded to the top of the axis,
+zero lower bounds to the bottom.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["plot_elementwise", "plot_singular_values"]
+
+_SET_COLOR = "#9ecae1"
+_NOMINAL_COLOR = "#08306b"
+_FRF_COLOR = "#d62728"
+
+
+def _db(x: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore"):
+        return 20.0 * np.log10(np.abs(x))
+
+
+def _limits(lines: list[np.ndarray], margin_db: float = 15.0) -> tuple[float, float]:
+    vals = np.concatenate([v[np.isfinite(v)] for v in lines if np.any(np.isfinite(v))])
+    return float(np.min(vals) - margin_db), float(np.max(vals) + margin_db)
+
+
+def _shade(ax, f, lo_db, hi_db, ylim, label=None) -> None:
+    lo = np.where(np.isfinite(lo_db), lo_db, ylim[0])
+    hi = np.where(np.isfinite(hi_db), hi_db, ylim[1])
+    ax.fill_between(f, np.clip(lo, *ylim), np.clip(hi, *ylim), color=_SET_COLOR, alpha=0.8,
+                    linewidth=0, label=label)
+
+
+def plot_elementwise(
+    path: str | Path,
+    f_hz: np.ndarray,
+    alpha: np.ndarray,
+    beta: np.ndarray,
+    nominal: np.ndarray,
+    frf_f_hz: np.ndarray | None = None,
+    frf: np.ndarray | None = None,
+    title: str = "Model set, elementwise gain bounds",
+) -> Path:
+    """Fig. 5 analogue: ``|P_ij|`` of the FRF (dots), the model (line) and the set (shaded).
+
+    Parameters
+    ----------
+    path : str or Path
+        Output PNG.
+    f_hz : numpy.ndarray
+        ``(nf,)`` frequencies of the bounds and the nominal model.
+    alpha, beta : numpy.ndarray
+        ``(nf, 2, 2)`` elementwise bounds (Corollaries 11 and 15).
+    nominal : numpy.ndarray
+        ``(nf, 2, 2)`` nominal model response.
+    frf_f_hz, frf : numpy.ndarray, optional
+        Lines and ``(nl, 2, 2)`` nonparametric estimate.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    path = Path(path)
+    p, m = nominal.shape[1:]
+    fig, axes = plt.subplots(p, m, figsize=(11, 8), sharex=True, squeeze=False)
+    for i in range(p):
+        for j in range(m):
+            ax = axes[i][j]
+            nom = _db(nominal[:, i, j])
+            series = [nom, _db(alpha[:, i, j]), _db(beta[:, i, j])]
+            if frf is not None:
+                series.append(_db(frf[:, i, j]))
+            ylim = _limits(series)
+            _shade(ax, f_hz, _db(alpha[:, i, j]), _db(beta[:, i, j]), ylim, "model set")
+            if frf is not None:
+                ax.semilogx(frf_f_hz, _db(frf[:, i, j]), ".", ms=2.5, color=_FRF_COLOR,
+                            label="FRF estimate")
+            ax.semilogx(f_hz, nom, "-", color=_NOMINAL_COLOR, lw=1.2, label="nominal model")
+            ax.set_ylim(*ylim)
+            ax.set_xlim(f_hz[0], f_hz[-1])
+            ax.grid(True, which="both", alpha=0.3)
+            ax.set_title(f"P{i + 1}{j + 1}", fontsize=10)
+            if j == 0:
+                ax.set_ylabel("magnitude [dB]")
+            if i == p - 1:
+                ax.set_xlabel("frequency [Hz]")
+    axes[0][0].legend(loc="lower left", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_singular_values(
+    path: str | Path,
+    f_hz: np.ndarray,
+    alpha: np.ndarray,
+    beta: np.ndarray,
+    nominal: np.ndarray,
+    title: str = "Model set, singular-value bounds",
+) -> Path:
+    """Fig. 6 analogue: singular values of the model (lines) and the set (shaded).
+
+    Parameters
+    ----------
+    path : str or Path
+        Output PNG.
+    f_hz : numpy.ndarray
+        ``(nf,)`` frequencies.
+    alpha, beta : numpy.ndarray
+        ``(nf,)`` bounds ``alpha <= sigma_min(P)``, ``sigma_max(P) <= beta``
+        (Theorems 10 and 14).
+    nominal : numpy.ndarray
+        ``(nf, p, m)`` nominal model response.
+    title : str
+        Figure title.
+
+    Returns
+    -------
+    Path
+        The file written.
+    """
+    path = Path(path)
+    sv = np.linalg.svd(nominal, compute_uv=False)
+    fig, ax = plt.subplots(figsize=(10, 5.5))
+    series = [_db(sv[:, 0]), _db(sv[:, -1]), _db(alpha), _db(beta)]
+    ylim = _limits(series)
+    _shade(ax, f_hz, _db(alpha), _db(beta), ylim, "model set")
+    for k in range(sv.shape[1]):
+        ax.semilogx(f_hz, _db(sv[:, k]), "-", color=_NOMINAL_COLOR, lw=1.2,
+                    label="nominal model" if k == 0 else None)
+    ax.set_ylim(*ylim)
+    ax.set_xlim(f_hz[0], f_hz[-1])
+    ax.grid(True, which="both", alpha=0.3)
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("singular values [dB]")
+    ax.legend(loc="lower left", fontsize=9)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
