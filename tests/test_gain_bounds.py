@@ -12,8 +12,7 @@ from rcrid_nodes.gain_bounds import (
     sup_gain,
     table1,
 )
-from rcrid_nodes.model_set import LFT, IllPosedSetError, ShapeMismatchError, SingularH22Error
-from rcrid_nodes.model_set import dual_youla_lft
+from rcrid_nodes.model_set import LFT, IllPosedSetError, ShapeMismatchError, SingularH22Error, dual_youla_lft
 from rcrid_nodes.mu import mu_upper
 
 PAPER_TABLE1 = [(0.1, 2.58, 3.70), (0.4, 1.95, np.inf), (1.0, 0.5, np.inf)]
@@ -207,3 +206,13 @@ def test_bad_sizes_and_gamma():
         LFT(np.zeros((3, 2, 2)), np.zeros((4, 2, 2)), np.zeros((3, 2, 2)), np.zeros((3, 2, 2)))
     with pytest.raises(ValueError, match="gamma must be finite"):
         elementwise_bounds(dual_youla_lft(3.0, 1.0, -2.5, 2.25), -1.0)
+
+
+def test_table1_command(capsys):
+    from rcrid_nodes.cli.main import main
+
+    assert main(["table1"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[2].split() == ["0.1", "2.58", "3.70"]
+    assert out[3].split() == ["0.4", "1.95", "inf"]
+    assert out[4].split() == ["1", "0.50", "inf"]

@@ -131,8 +131,9 @@ def _replay(bag: Path, tmp_path: Path, ros_env: dict[str, str], timeout: float =
     try:
         assert listener.stdout.readline().strip() == "READY"
         node = subprocess.Popen(
-            [str(VENV_BIN / "identification_node"), "--ros-args", "-p", f"results_dir:={tmp_path / 'live'}",
-             "-p", f"source:={bag}", "-p", "exit_when_done:=true", "-p", "status_period:=0.2"],
+            [str(VENV_BIN / "identification_node"), "--ros-args",
+             "-p", f"results_dir:={tmp_path / 'live'}", "-p", f"source:={bag}", "-p", "exit_when_done:=true",
+             "-p", "status_period:=0.2", "-p", "write_plots:=false"],
             env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
         assert listener.stdout.readline().strip() == "SEEN"
@@ -172,7 +173,8 @@ def test_replayed_results_equal_offline(reference_bag: Path, tmp_path: Path, ros
         if key in offline.summary:
             assert summary[key] == offline.summary[key], key
     # arrays and models: bit-equal (array_equal, NaN/inf in the same places)
-    names = [k for k, _ in ARRAY_TOPICS.values()] + [f"{m}_{x}" for m in MODEL_TOPICS.values() for x in "ABCD"]
+    names = [k for k, _ in ARRAY_TOPICS.values()]
+    names += [f"{m}_{x}" for m in MODEL_TOPICS.values() for x in "ABCD"]
     for name in names:
         want = np.asarray(offline.arrays[name])
         assert arrays[name].shape == want.shape, name

@@ -99,7 +99,7 @@ def test_gamma_covers_true_perturbation_and_unfalsified_below(factors):
     true_max = np.linalg.norm(Du, 2, axis=(1, 2)).max()
     fac = [lambda x, a=a: a for a in factors]  # callables on the same lines
     misses = 0
-    for trial in range(40):
+    for _ in range(40):
         val = _validation(factors, Du, f, 1e-2, rng)
         g = estimate_gamma([val], *fac, confidence=0.95)
         assert g.gamma_unfalsified <= g.gamma
@@ -143,3 +143,65 @@ def test_ill_posed_gamma_is_an_error():
         check_well_posed(lft, 0.5)
     with pytest.raises(IllPosedSetError, match="singular"):
         model_from_perturbation(np.array([[[-0.4]]]), 3.0, 1.0, -2.5, 2.25)
+
+
+# --- the whole chain on simulated data: the true system is in the identified set ----------
+
+@pytest.fixture(scope="module")
+def identified_set():
+    from pathlib import Path
+
+    from rcrid_nodes.bag import ExperimentRecord
+    from rcrid_nodes.controller import cexp
+    from rcrid_nodes.factorizations import coinner_lcf, weighted_normalized_rcf
+    from rcrid_nodes.fit import fit_control_relevant
+    from rcrid_nodes.frf import closed_loop_frf, coprime_factor_frf
+    from rcrid_nodes.plan import load_plan, plan_signal
+    from rcrid_nodes.weights import default_weights
+    from sim_plant.model import NoiseConfig, simulate_closed_loop
+
+    plan = load_plan(Path(__file__).resolve().parents[1] / "rcrid_nodes" / "config"
+                     / "default_plan.yaml")
+    C, W = cexp(), default_weights()
+    r = plan_signal(plan)
+    out = simulate_closed_loop(C, r, plan.conditions, NoiseConfig())
+    rec = ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=out["y"],
+                           u=out["u"], r1=r[:, 2:], r2=r[:, :2], source="simulated")
+    lcf, rcf = coinner_lcf(C, W), weighted_normalized_rcf(C, W)
+    fit = fit_control_relevant(coprime_factor_frf(closed_loop_frf(rec), lcf, W), lcf, W, C)
+    conditions = sorted({e.condition for e in plan.experiments if e.purpose == "validation"})
+    vals = []
+    for cond in conditions:
+        v = closed_loop_frf(rec, purpose="validation", condition=cond)
+        vals.append(ValidationData.from_frf(f"val_{cond}", v, coprime_factor_frf(v, lcf, W)))
+    g = estimate_gamma(vals, fit.N_hat, fit.D_hat, rcf.Nc, rcf.Dc, controller=C)
+    return C, W, fit, rcf, conditions, vals, g
+
+
+def test_true_plant_in_identified_set(identified_set):
+    from rcrid_nodes.lti import freqresp
+    from rcrid_nodes.performance import criterion, worst_case_performance
+    from sim_plant.model import true_plant, true_plant_frf
+
+    C, W, fit, rcf, conditions, vals, g = identified_set
+    assert len(conditions) >= 2 and g.gamma_unfalsified <= g.gamma
+    f_lo = min(v.f_hz.min() for v in vals)
+    f_hi = max(v.f_hz.max() for v in vals)
+    f = np.geomspace(f_lo, f_hi, 20000)  # dense: not only the measured lines
+    fac = [freqresp(s, f) for s in (fit.N_hat, fit.D_hat, rcf.Nc, rcf.Dc)]
+    for cond in conditions:
+        Du = perturbation_from_plant(true_plant_frf(f, cond), *fac)
+        assert np.linalg.norm(Du, 2, axis=(1, 2)).max() <= g.gamma, cond
+    perf = worst_case_performance(fit.N_hat, fit.D_hat, rcf.Nc, rcf.Dc, C, W, g.gamma)
+    for cond in conditions:
+        assert criterion(true_plant(cond), C, W).value <= perf.j_worst_case.value
+    assert perf.j_worst_case.value <= perf.bound
+
+
+def test_validation_record_from_other_controller_is_rejected(identified_set):
+    C, W, fit, rcf, conditions, vals, g = identified_set
+    v = vals[0]
+    other = ValidationData(v.name, v.f_hz, v.No, v.Do, v.cov, v.dof,
+                           controller_frf=0.5 * v.controller_frf, condition=v.condition)
+    with pytest.raises(ControllerMismatchError, match="different controller than Cexp"):
+        estimate_gamma([other], fit.N_hat, fit.D_hat, rcf.Nc, rcf.Dc, controller=C)

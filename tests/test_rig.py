@@ -185,3 +185,22 @@ def test_params_file_with_unknown_node_is_refused(tmp_path: Path) -> None:
     with pytest.raises(ExperimentError, match="unknown node 'plant_nod'"):
         check_params_file(bad)
     check_params_file(RIG_PARAMS)  # the packaged one is fine
+
+
+def test_launch_file_starts_the_same_four_nodes(repo_root: Path) -> None:
+    """rig.launch.py cannot run without a ROS install; check what it would start."""
+    import ast
+
+    src = (repo_root / "rcrid_nodes" / "launch" / "rig.launch.py").read_text()
+    tree = ast.parse(src)
+    nodes = {}
+    for call in ast.walk(tree):
+        if isinstance(call, ast.Call) and getattr(call.func, "id", "") == "Node":
+            kw = {k.arg: k.value.value for k in call.keywords
+                  if isinstance(k.value, ast.Constant)}
+            nodes[kw["executable"]] = kw["package"]
+    assert nodes == {"recorder_node": "rcrid_nodes", "controller_node": "rcrid_nodes",
+                     "excitation_node": "rcrid_nodes", "plant_node": "sim_plant"}
+    for exe, pkg in nodes.items():
+        setup = (repo_root / pkg / "setup.py").read_text()
+        assert f"{exe} = " in setup, f"{exe} is not a console script of {pkg}"

@@ -18,7 +18,8 @@ controller_node:
 excitation_node:
   ros__parameters:
     plan_file: ""               # empty: config/default_plan.yaml
-    lead: 50                    # samples r runs ahead of y
+    lead: 500                   # samples r runs ahead of y (refilled when half used)
+    poll_period: 0.01           # [s] sleep between batches of y (fewer wake-ups)
     min_subscribers: 2          # controller, recorder on /excitation/r1 and r2
     stall_timeout: 10.0
 recorder_node:
@@ -26,4 +27,5 @@ recorder_node:
     output_dir: bags
     bag_name: ""                # empty: rcrid_<date>_<time>
     status_period: 0.5          # [s] /recorder/status and chunk flush period
+    poll_period: 0.02           # [s] sleep between batches (DDS queues up to 5000 per topic)
     compression: zstd           # zstd | lz4 | none

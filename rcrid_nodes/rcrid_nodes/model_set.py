@@ -614,11 +614,16 @@ def du_radius(cov_du: np.ndarray, confidence: float, dof: int | None) -> np.ndar
 
 
 def _evaluate(src, f: np.ndarray, name: str) -> np.ndarray:
+    """Response at ``f``: python-control systems through :func:`freqresp`, else a callable."""
+    import control
+
+    from rcrid_nodes.lti import freqresp
+
+    if isinstance(src, control.LTI):
+        return _stack(freqresp(src, f), name)
     if callable(src):
         return _stack(src(f), name)
-    from rcrid_nodes.lti import freqresp  # python-control systems
-
-    return _stack(freqresp(src, f), name)
+    raise ModelSetError(f"{name} must be a python-control system or a callable f_hz -> FRF")
 
 
 def estimate_gamma(

@@ -34,8 +34,8 @@ from rcrid_nodes.rawio import (
 
 PARAMETERS = (
     ParamSpec("plan_file", "", "experiment plan YAML; empty: config/default_plan.yaml"),
-    ParamSpec("lead", 200, "samples the references run ahead of the last y received", 2, 4000),
-    ParamSpec("poll_period", 0.004, "sleep between batches of y (fewer wake-ups; must stay "
+    ParamSpec("lead", 500, "samples the references run ahead of the last y received", 2, 4000),
+    ParamSpec("poll_period", 0.01, "sleep between batches of y (fewer wake-ups; must stay "
               "well below lead / sample rate) [s]", 0.0, 0.05),
     ParamSpec("min_subscribers", 2, "matched subscriptions of r1 and r2 (controller, "
               "recorder) before the first reference is sent", 0, 64),

@@ -12,8 +12,8 @@ All or nothing: results are published only after the pipeline finished, every me
 built and the files were written; any failure publishes an ERROR status naming it and no
 result topic at all.
 
-Parameters (``ros2 param describe`` shows the ranges): ``results_dir``, ``config``,
-``source``, ``status_period``, ``exit_when_done``.
+Parameters (``ros2 param describe`` shows the ranges): ``results_dir``, ``write_plots``,
+``config``, ``source``, ``status_period``, ``exit_when_done``.
 """
 
 from __future__ import annotations
@@ -36,6 +36,7 @@ from rcrid_nodes.rawio import ParamSpec, RawLoop, RigError, StopRequest, declare
 
 PARAMS = (
     ParamSpec("results_dir", "results/live", "folder the results files are written to ('' = none)"),
+    ParamSpec("write_plots", True, "also write the PNG plots into results_dir"),
     ParamSpec("config", "", "pipeline configuration file (YAML/JSON; '' = defaults)"),
     ParamSpec("source", "live", "name of the data source recorded in the results"),
     ParamSpec("status_period", 0.5, "seconds between status messages", low=0.05, high=60.0),
@@ -149,7 +150,7 @@ class IdentificationNode(Node):
         try:
             messages = result_msgs.results_to_messages(results)
             if self.params["results_dir"]:
-                paths = results.save(self.params["results_dir"])
+                paths = results.save(self.params["results_dir"], plots=self.params["write_plots"])
                 self.extra["results_json"] = str(paths.get("json", ""))
         except Exception as exc:  # conversion or file errors: nothing is published
             self.fail(f"results not published: {type(exc).__name__}: {exc}")

@@ -52,7 +52,7 @@ PARAMETERS = (
     ParamSpec("bag_name", "", "bag directory name; empty: rcrid_<date>_<time>"),
     ParamSpec("status_period", 0.5, "period of /recorder/status and of chunk flushes [s]",
               0.05, 10.0),
-    ParamSpec("poll_period", 0.005, "sleep between batches of messages (DDS queues them; "
+    ParamSpec("poll_period", 0.02, "sleep between batches of messages (DDS queues them; "
               "fewer wake-ups on the lockstep cores) [s]", 0.0, 0.1),
     ParamSpec("compression", "zstd", "MCAP chunk compression", choices=("zstd", "lz4", "none")),
 )

@@ -1,0 +1,42 @@
+"""Identification node, optionally fed by the player replaying a bag (full ROS 2 install).
+
+    ros2 launch rcrid_nodes identification.launch.py results_dir:=results/live
+    ros2 launch rcrid_nodes identification.launch.py bag:=bags/<run> rate:=0.0
+
+Without ``bag`` the node listens to a live rig (start it with ``rcrid experiment`` or the
+rig launch file on the same ROS domain). Every process gets the loopback DDS profile of
+``rcrid_nodes.ros_env``.
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, SetEnvironmentVariable
+from launch.conditions import IfCondition
+from launch.substitutions import LaunchConfiguration, PythonExpression
+from launch_ros.actions import Node
+
+from rcrid_nodes.ros_env import DISCOVERY_RANGE, dds_profile_path
+
+
+def generate_launch_description() -> LaunchDescription:
+    bag = LaunchConfiguration("bag")
+    return LaunchDescription([
+        SetEnvironmentVariable("FASTRTPS_DEFAULT_PROFILES_FILE", str(dds_profile_path())),
+        SetEnvironmentVariable("ROS_AUTOMATIC_DISCOVERY_RANGE", DISCOVERY_RANGE),
+        SetEnvironmentVariable("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
+        DeclareLaunchArgument("results_dir", default_value="results/live",
+                              description="folder for results.json/npz and plots"),
+        DeclareLaunchArgument("config", default_value="", description="pipeline config YAML"),
+        DeclareLaunchArgument("bag", default_value="", description="bag to replay ('' = live rig)"),
+        DeclareLaunchArgument("rate", default_value="1.0", description="replay rate (0 = fastest)"),
+        Node(
+            package="rcrid_nodes", executable="identification_node", name="identification",
+            output="screen",
+            parameters=[{"results_dir": LaunchConfiguration("results_dir"),
+                         "config": LaunchConfiguration("config")}],
+        ),
+        Node(
+            package="rcrid_nodes", executable="player_node", name="player", output="screen",
+            parameters=[{"bag": bag, "rate": LaunchConfiguration("rate"), "wait_for_subscribers": 1}],
+            condition=IfCondition(PythonExpression(["'", bag, "' != ''"])),
+        ),
+    ])

@@ -1,0 +1,79 @@
+"""The lockstep rig under ``ros2 launch rcrid_nodes rig.launch.py`` on a full ROS install.
+
+Same four processes and parameters as ``rcrid experiment`` (rcrid_nodes/experiment.py).
+Starting them together is safe: the plant sends y[0] only when controller, excitation and
+recorder subscribe to /stage/y, and plan / controller are latched.  When the plant exits
+(plan complete, all its messages acknowledged) the launch shuts down after a short grace
+period, which sends SIGINT to the recorder so it finalises the bag.  Any node exiting with
+an error shuts the launch down too.
+
+Arguments: plan_file, params_file, output_dir, bag_name (default rcrid_<date>_<time>).
+Example: ``ros2 launch rcrid_nodes rig.launch.py plan_file:=/path/short_plan.yaml``.
+"""
+
+from datetime import datetime
+from pathlib import Path
+
+
+def generate_launch_description():
+    # imported here so the file can be inspected without a ROS install (tests do)
+    from ament_index_python.packages import get_package_share_directory
+    from launch import LaunchDescription
+    from launch.actions import (
+        DeclareLaunchArgument,
+        EmitEvent,
+        RegisterEventHandler,
+        SetEnvironmentVariable,
+        TimerAction,
+    )
+    from launch.event_handlers import OnProcessExit
+    from launch.events import Shutdown
+    from launch.substitutions import LaunchConfiguration
+    from launch_ros.actions import Node
+
+    from rcrid_nodes.ros_env import DISCOVERY_RANGE, dds_profile_path
+
+    config = Path(get_package_share_directory("rcrid_nodes")) / "config"
+    params = LaunchConfiguration("params_file")
+    args = [
+        DeclareLaunchArgument("plan_file", default_value=str(config / "default_plan.yaml"),
+                              description="experiment plan YAML"),
+        DeclareLaunchArgument("params_file", default_value=str(config / "rig.yaml"),
+                              description="ROS 2 params file for the four nodes"),
+        DeclareLaunchArgument("output_dir", default_value="bags",
+                              description="directory the bag directory is created in"),
+        DeclareLaunchArgument("bag_name",
+                              default_value=datetime.now().strftime("rcrid_%Y%m%d_%H%M%S"),
+                              description="bag directory name"),
+    ]
+    env = [  # DDS on 127.0.0.1 only, as for every process rcrid starts
+        SetEnvironmentVariable("FASTRTPS_DEFAULT_PROFILES_FILE", str(dds_profile_path())),
+        SetEnvironmentVariable("ROS_AUTOMATIC_DISCOVERY_RANGE", DISCOVERY_RANGE),
+        SetEnvironmentVariable("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp"),
+    ]
+    recorder = Node(package="rcrid_nodes", executable="recorder_node", name="recorder_node",
+                    output="screen",
+                    parameters=[params, {"output_dir": LaunchConfiguration("output_dir"),
+                                         "bag_name": LaunchConfiguration("bag_name")}])
+    controller = Node(package="rcrid_nodes", executable="controller_node",
+                      name="controller_node", output="screen", parameters=[params])
+    excitation = Node(package="rcrid_nodes", executable="excitation_node",
+                      name="excitation_node", output="screen",
+                      parameters=[params, {"plan_file": LaunchConfiguration("plan_file")}])
+    plant = Node(package="sim_plant", executable="plant_node", name="plant_node",
+                 output="screen", parameters=[params])
+
+    def shutdown_on_exit(target, label, grace):
+        return RegisterEventHandler(OnProcessExit(
+            target_action=target,
+            on_exit=[TimerAction(period=grace, actions=[
+                EmitEvent(event=Shutdown(reason=f"{label} exited"))])]))
+
+    return LaunchDescription([
+        *args, *env, recorder, controller, excitation, plant,
+        # plan complete (or a node failed): stop the rest; the recorder finalises on SIGINT
+        shutdown_on_exit(plant, "plant_node", 2.0),
+        shutdown_on_exit(controller, "controller_node", 2.0),
+        shutdown_on_exit(excitation, "excitation_node", 2.0),
+        shutdown_on_exit(recorder, "recorder_node", 0.0),  # nothing is kept without it
+    ])

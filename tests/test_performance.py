@@ -1,0 +1,123 @@
+"""J(P, C), the Theorem 6 bound and the exact worst case J_WC over the model set."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rcrid_nodes import factorizations as fz
+from rcrid_nodes.controller import cexp
+from rcrid_nodes.lti import freqresp
+from rcrid_nodes.model_set import model_from_perturbation, perturbation_from_plant
+from rcrid_nodes.performance import (
+    _weighted_closed_loop,
+    criterion,
+    peak_search,
+    performance_lft,
+    worst_case_performance,
+)
+from rcrid_nodes.weights import default_weights
+from sim_plant.model import true_plant, true_plant_frf
+
+VALIDATION = ("x_far", "y_far", "corner")
+
+
+@pytest.fixture(scope="module")
+def synthetic_set():
+    """A model set around P^ = true nominal plant; the other conditions play Po."""
+    C, W = cexp(), default_weights()
+    lcf = fz.coinner_lcf(C, W)
+    rcf = fz.weighted_normalized_rcf(C, W)
+    P_hat = true_plant("nominal")
+    N_hat, D_hat = fz.control_relevant_rcf(P_hat, lcf, W, C)
+    return C, W, lcf, rcf, P_hat, N_hat, D_hat
+
+
+def test_criterion_independent_truth(synthetic_set):
+    C, W, lcf, rcf, P_hat, N_hat, D_hat = synthetic_set
+    f = np.geomspace(0.1, 1249, 300)
+    P, Cf = freqresp(P_hat, f), freqresp(C, f)
+    # T(P, C) of (2) assembled independently as one 4x4 matrix
+    T = np.zeros((f.size, 4, 4), complex)
+    S = np.linalg.inv(np.eye(2) + Cf @ P)
+    T[:, :2, :2], T[:, :2, 2:] = P @ S @ Cf, P @ S
+    T[:, 2:, :2], T[:, 2:, 2:] = S @ Cf, S
+    Wf = np.zeros_like(T)
+    Vf = np.zeros_like(T)
+    Wf[:, :2, :2], Wf[:, 2:, 2:] = freqresp(W.Wy, f), freqresp(W.Wu, f)
+    Vf[:, :2, :2], Vf[:, 2:, 2:] = freqresp(W.V2, f), freqresp(W.V1, f)
+    ref = np.linalg.norm(Wf @ T @ Vf, 2, axis=(1, 2))
+    r = criterion(P_hat, C, W, f_hz=f, rounds=0)
+    np.testing.assert_allclose(r.per_frequency, ref, rtol=1e-10)
+    assert r.n_base == 300 and r.n_refined == 0
+
+
+def test_affine_form_16(synthetic_set):
+    """W T(P(Du), C) V = A + U Du Ne~, U inner, Ne~ co-inner (Theorem 6 proof)."""
+    C, W, lcf, rcf, P_hat, N_hat, D_hat = synthetic_set
+    f = np.geomspace(0.5, 1200, 200)
+    lft = performance_lft(N_hat, D_hat, rcf.Nc, rcf.Dc, C, W, f)
+    np.testing.assert_allclose(lft.h12, freqresp(lcf.Ne, f), atol=1e-9)  # E = Ne~ for (12)
+    U = lft.h21
+    np.testing.assert_allclose(np.conj(np.swapaxes(U, 1, 2)) @ U,
+                               np.broadcast_to(np.eye(2), (f.size, 2, 2)), atol=1e-9)
+    rng = np.random.default_rng(0)
+    Du = 0.3 * (rng.standard_normal((f.size, 2, 2)) + 1j * rng.standard_normal((f.size, 2, 2)))
+    fac = [freqresp(s, f) for s in (N_hat, D_hat, rcf.Nc, rcf.Dc)]
+    P = model_from_perturbation(Du, *fac)
+    G = _weighted_closed_loop(P, freqresp(C, f), *(freqresp(getattr(W, n), f)
+                                                  for n in ("Wy", "Wu", "V2", "V1")))
+    np.testing.assert_allclose(G, lft.h22 + U @ Du @ lft.h12, rtol=1e-8, atol=1e-10)
+
+
+def test_true_systems_in_synthetic_set_and_theorem6(synthetic_set):
+    C, W, lcf, rcf, P_hat, N_hat, D_hat = synthetic_set
+    f = np.geomspace(0.1, 1249, 6000)
+    fac = [freqresp(s, f) for s in (N_hat, D_hat, rcf.Nc, rcf.Dc)]
+    gamma = 0.0
+    for cond in VALIDATION:
+        Du = perturbation_from_plant(true_plant_frf(f, cond), *fac)
+        gamma = max(gamma, float(np.linalg.norm(Du, 2, axis=(1, 2)).max()))
+    gamma *= 1.01
+    r = worst_case_performance(N_hat, D_hat, rcf.Nc, rcf.Dc, C, W, gamma)
+    assert r.max_inner_defect < 1e-8
+    np.testing.assert_allclose(r.j_nominal.value, criterion(P_hat, C, W).value, rtol=1e-9)
+    for cond in VALIDATION:
+        j_true = criterion(true_plant(cond), C, W).value
+        assert j_true <= r.j_worst_case.value * (1 + 1e-9)
+    assert r.j_worst_case.value <= r.bound * (1 + 1e-12)
+    assert r.j_worst_case.value >= r.j_nominal.value
+    assert np.linalg.norm(r.du_worst, 2) <= gamma * (1 + 1e-9)
+    assert r.j_worst_case.n_base == 2000 and r.j_worst_case.n_refined > 0
+    assert "log-spaced" in r.j_worst_case.grid
+
+
+def test_worst_case_attained_by_its_perturbation(synthetic_set):
+    C, W, lcf, rcf, P_hat, N_hat, D_hat = synthetic_set
+    gamma = 0.7
+    r = worst_case_performance(N_hat, D_hat, rcf.Nc, rcf.Dc, C, W, gamma, rounds=1)
+    f = np.array([r.j_worst_case.f_peak_hz])
+    lft = performance_lft(N_hat, D_hat, rcf.Nc, rcf.Dc, C, W, f)
+    G = lft.h22[0] + lft.h21[0] @ r.du_worst @ lft.h12[0]
+    np.testing.assert_allclose(np.linalg.norm(G, 2), r.j_worst_case.value, rtol=1e-6)
+    # random perturbations of the ball never exceed J_WC at that line
+    rng = np.random.default_rng(1)
+    for _ in range(2000):
+        D = rng.standard_normal((2, 2)) + 1j * rng.standard_normal((2, 2))
+        D *= gamma / np.linalg.norm(D, 2)
+        assert np.linalg.norm(lft.h22[0] + lft.h21[0] @ D @ lft.h12[0], 2) <= \
+            r.j_worst_case.value * (1 + 1e-9)
+
+
+def test_peak_search_finds_sharp_peak():
+    f0, zeta = 333.3, 1e-4
+    def fun(f):
+        return 1.0 / np.abs(1 - (f / f0) ** 2 + 2j * zeta * f / f0)
+    r = peak_search(fun, n_base=200, rounds=8)
+    np.testing.assert_allclose(r.value, 1 / (2 * zeta * np.sqrt(1 - zeta**2)), rtol=1e-3)
+
+
+def test_bad_gamma(synthetic_set):
+    C, W, lcf, rcf, P_hat, N_hat, D_hat = synthetic_set
+    with pytest.raises(ValueError, match="gamma must be finite"):
+        worst_case_performance(N_hat, D_hat, rcf.Nc, rcf.Dc, C, W, float("nan"))
