@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_elementwise", "plot_singular_values"]
+__all__ = ["plot_elementwise", "plot_singular_values", "write_figures"]
 
 _SET_COLOR = "#9ecae1"
 _NOMINAL_COLOR = "#08306b"
@@ -152,3 +152,39 @@ def plot_singular_values(
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+#: File names of the figures a results folder holds.
+FIGURE_FILES: dict[str, str] = {
+    "fig5": "fig5_elementwise_bounds.png",
+    "fig6": "fig6_singular_value_bounds.png",
+}
+
+
+def write_figures(results, directory: str | Path) -> dict[str, Path]:
+    """Write the Fig. 5 and Fig. 6 analogues of a :class:`rcrid_nodes.results.Results`.
+
+    Parameters
+    ----------
+    results : rcrid_nodes.results.Results
+        Needs arrays ``f_grid``, ``alpha_elem``, ``beta_elem``, ``P_nominal``,
+        ``alpha_sv``, ``beta_sv`` and optionally ``frf_f``, ``frf_P``.
+    directory : str or Path
+        Results folder.
+
+    Returns
+    -------
+    dict
+        ``{"fig5": path, "fig6": path}``.
+    """
+    a = results.arrays
+    out = Path(directory)
+    s = results.summary
+    tag = f"order {s.get('order')}, gamma = {s.get('gamma', float('nan')):.3g}"
+    paths = {k: out / v for k, v in FIGURE_FILES.items()}
+    plot_elementwise(paths["fig5"], a["f_grid"], a["alpha_elem"], a["beta_elem"], a["P_nominal"],
+                     frf_f_hz=a.get("frf_f"), frf=a.get("frf_P"),
+                     title=f"Model set, elementwise gain bounds ({tag})")
+    plot_singular_values(paths["fig6"], a["f_grid"], a["alpha_sv"], a["beta_sv"], a["P_nominal"],
+                         title=f"Model set, singular-value bounds ({tag})")
+    return paths
