@@ -1,4 +1,11 @@
-"""Model set on the default simulated experiment: gamma, J, J_WC, set width, bound timing."""
+"""Model set on the default simulated experiment: gamma, J, J_WC, set width, bound timing.
+
+The set of the control-relevant model is compared with the sets of the least-squares
+baselines of issue 3 (same order, same rigid-body structure: four poles at ``z = 1``):
+plain unweighted LS on the plant FRF and LS with ``1 / sigma`` line weights from the FRF
+noise. A model that Cexp does not stabilize has no set (its coprime factors (12) would be
+unstable); the table says so, with the closed-loop pole.
+"""
 
 from __future__ import annotations
 
@@ -11,7 +18,7 @@ import scipy.optimize
 from rcrid_nodes import factorizations as fz
 from rcrid_nodes.bag import ExperimentRecord
 from rcrid_nodes.controller import cexp
-from rcrid_nodes.fit import fit_control_relevant, fit_plain_ls
+from rcrid_nodes.fit import fit_control_relevant, fit_plain_ls, plant_frf_sigma
 from rcrid_nodes.frf import closed_loop_frf, coprime_factor_frf
 from rcrid_nodes.gain_bounds import _beta_of_d, elementwise_bounds, singular_value_bounds
 from rcrid_nodes.lti import freqresp
@@ -60,6 +67,7 @@ def main() -> None:
     idf = closed_loop_frf(rec)
     fit = fit_control_relevant(coprime_factor_frf(idf, lcf, W), lcf, W, C)
     ls = fit_plain_ls(idf.plant, idf.f)
+    wls = fit_plain_ls(idf.plant, idf.f, line_weights=1.0 / plant_frf_sigma(idf))
     conditions = sorted({e.condition for e in plan.experiments if e.purpose == "validation"})
     vals = []
     for cond in conditions:
@@ -70,23 +78,39 @@ def main() -> None:
 
     rows = []
     g_cr, p_cr = _model_set(fit.N_hat, fit.D_hat, rcf, C, W, vals)
-    rows.append(("control-relevant", g_cr, p_cr))
-    try:
-        N_ls, D_ls = fz.control_relevant_rcf(ls.P_hat, lcf, W, C)
+    rows.append(("control-relevant", g_cr, p_cr, ""))
+    for name, P_hat in (("plain LS", ls.P_hat), ("LS 1/sigma", wls.P_hat)):
+        poles = fz.closed_loop_poles(P_hat, C)
+        worst = poles[np.argmax(np.abs(poles))]
+        if abs(worst) >= 1:
+            rows.append((name, None, None,
+                         f"Cexp does not stabilize the model: closed-loop pole z = "
+                         f"{worst:.4g} (|z| = {abs(worst):.4f}), so (12) is unstable and the "
+                         "set undefined"))
+            continue
+        N_ls, D_ls = fz.control_relevant_rcf(P_hat, lcf, W, C)
         g_ls, p_ls = _model_set(N_ls, D_ls, rcf, C, W, vals)
-        rows.append(("plain least squares", g_ls, p_ls))
-    except ValueError as exc:
-        print(f"plain LS model: no model set ({exc})")
+        rows.append((name, g_ls, p_ls, ""))
     print()
-    print(f"{'model':<20} {'gamma':>8} {'gamma_unf':>9} {'J(P^,C)':>9} {'J_WC':>9} "
+    print(f"{'model':<18} {'gamma':>8} {'gamma_unf':>9} {'J(P^,C)':>9} {'J_WC':>9} "
           f"{'J+gamma':>9} {'gamma/J':>8}")
-    for name, g, p in rows:
-        print(f"{name:<20} {g.gamma:8.4f} {g.gamma_unfalsified:9.4f} {p.j_nominal.value:9.4f} "
+    for name, g, p, why in rows:
+        if g is None:
+            print(f"{name:<18} {'--':>8} {'--':>9} {'--':>9} {'--':>9} {'--':>9} {'--':>8}  "
+                  f"({why})")
+            continue
+        print(f"{name:<18} {g.gamma:8.4f} {g.gamma_unfalsified:9.4f} {p.j_nominal.value:9.4f} "
               f"{p.j_worst_case.value:9.4f} {p.bound:9.4f} {100 * g.gamma / p.j_nominal.value:7.2f}%")
-    if len(rows) == 2:
-        ratio = rows[1][2].j_worst_case.value / p_cr.j_worst_case.value
-        print(f"J_WC ratio LS / control-relevant: {ratio:.3f}"
-              " (paper: gamma / J = 2.3 %, J = 89.9, J_WC = 92.0)")
+    print("(paper: gamma / J = 2.3 %, J = 89.9, J_WC = 92.0)")
+    others = [(name, p) for name, g, p, _ in rows[1:] if p is not None]
+    for name, p in others:
+        ratio = p.j_worst_case.value / p_cr.j_worst_case.value
+        print(f"check: control-relevant set has the smaller J_WC than {name}: "
+              f"{p_cr.j_worst_case.value:.4f} < {p.j_worst_case.value:.4f} -> "
+              f"{p_cr.j_worst_case.value < p.j_worst_case.value} (ratio {ratio:.3f})")
+    if not others:
+        print("check: control-relevant set has the smaller J_WC: not decidable, Cexp "
+              "stabilizes no least-squares model")
     print(f"grid: {p_cr.j_worst_case.grid}")
 
     # width of the control-relevant set in four bands

@@ -14,9 +14,13 @@ from rcrid_nodes.factorizations import NotStabilizingError, closed_loop_poles, c
 from rcrid_nodes.fit import (
     FitError,
     OrderTooLowError,
+    Structure,
+    _CoprimeProblem,
+    _PlainProblem,
     control_relevant_criterion,
     fit_control_relevant,
     fit_plain_ls,
+    plant_frf_sigma,
 )
 from rcrid_nodes.frf import (
     CoprimeFactorFRF,
@@ -27,7 +31,13 @@ from rcrid_nodes.frf import (
 from rcrid_nodes.lti import freqresp
 from rcrid_nodes.plan import plan_from_dict, plan_signal
 from rcrid_nodes.weights import default_weights
-from sim_plant.model import NoiseConfig, simulate_closed_loop, true_plant, true_plant_frf
+from sim_plant.model import (
+    _MASS,
+    NoiseConfig,
+    simulate_closed_loop,
+    true_plant,
+    true_plant_frf,
+)
 
 PLAN = Path(__file__).resolve().parents[1] / "rcrid_nodes" / "config" / "default_plan.yaml"
 FAST = {"n_starts": 1, "lawson_iterations": 2, "max_iter": 40}
@@ -131,6 +141,76 @@ def test_noise_free_true_order_reaches_numerical_zero(setup):
     assert exact.criterion < 1e-6 * order8.criterion, (exact.criterion, order8.criterion)
 
 
+def _rigid_body_checks(P_hat, n_rb=4):
+    """Exactly ``n_rb`` poles at z = 1 and |P_ii| m w^2 against the truth at 2-10 Hz."""
+    ev = np.linalg.eigvals(np.asarray(P_hat.A))
+    at_one = np.abs(ev - 1.0)
+    assert np.sum(at_one < 1e-12) == n_rb, np.sort(at_one)[: n_rb + 2]
+    assert np.sort(at_one)[n_rb] > 1e-3  # no further pole near 1 (no spurious slow mode)
+    f = np.arange(2.0, 10.5, 0.5)
+    Ph, Po = freqresp(P_hat, f), true_plant_frf(f)
+    wm2 = (2 * np.pi * f) ** 2
+    out = []
+    for i in range(2):
+        rel = np.abs(Ph[:, i, i]) * _MASS[i] * wm2
+        truth = np.abs(Po[:, i, i]) * _MASS[i] * wm2
+        np.testing.assert_allclose(truth, 1.0, atol=0.02)  # the physics: 1 / (m s^2)
+        out.append(np.max(np.abs(rel - 1.0)))
+        np.testing.assert_allclose(rel, truth, rtol=0.10)
+    return out
+
+
+def test_rigid_body_poles_are_exact_and_gains_match_truth(setup, fitted):
+    err = _rigid_body_checks(fitted.P_hat)
+    assert max(err) < 0.05, err  # measured about 1 % (before the fixed block: 190 % at 2 Hz)
+    assert fitted.rigid_body_poles == 4
+    # DC behaviour: a double integrator, the gain grows by 12 dB per halving of f
+    g = np.abs(freqresp(fitted.P_hat, np.array([0.25, 0.5]))[:, 0, 0])
+    assert 3.9 < g[0] / g[1] < 4.1
+
+
+def test_structure_holds_poles_for_any_parameter_and_odd_counts():
+    rng = np.random.default_rng(3)
+    for n, r in ((8, 4), (5, 3), (3, 0), (4, 4)):
+        st = Structure(n, r)
+        A, B, C = st.unpack(rng.standard_normal(st.n_par))
+        assert A.shape == (n, n) and B.shape == (n, 2) and C.shape == (2, n)
+        ev = np.linalg.eigvals(A)
+        assert np.sum(np.abs(ev - 1) < 1e-12) >= r
+        np.testing.assert_array_equal(A[:r, :r], st.a_rb())
+        np.testing.assert_array_equal(A[:r, r:], 0)
+        np.testing.assert_array_equal(A[r:, :r], 0)
+
+
+def _fd_jacobian(res, theta, h=1e-6):
+    J = np.empty((res(theta).size, theta.size))
+    for i in range(theta.size):
+        e = np.zeros_like(theta)
+        e[i] = h * max(1.0, abs(theta[i]))
+        J[:, i] = (res(theta + e) - res(theta - e)) / (2 * e[i])
+    return J
+
+
+def test_analytic_jacobians_match_finite_differences(setup, measured):
+    C, w, lcf = setup
+    frf, cf = measured
+    sel = np.arange(0, cf.f.size, 50)
+    sub = CoprimeFactorFRF(f=cf.f[sel], lines=cf.lines[sel], NoDo=cf.NoDo[sel], cov=cf.cov[sel],
+                           var=cf.var[sel], dof=cf.dof, T=cf.T[sel])
+    st = Structure(7, 4)
+    rng = np.random.default_rng(0)
+    theta = rng.standard_normal(st.n_par)
+    m = st.nf
+    theta[: m * m] *= 0.3 / np.sqrt(m)  # flexible block well inside the unit circle
+    theta[m * m:] *= 0.01
+    for prob in (_CoprimeProblem(sub, lcf, w, st),
+                 _PlainProblem(frf.plant[sel], frf.f[sel], st, rng.uniform(0.5, 2, sel.size))):
+        Ja = prob.jacobian(theta)
+        Jn = _fd_jacobian(prob.residual, theta)
+        assert Ja.shape == Jn.shape == (prob.residual(theta).size, st.n_par)
+        np.testing.assert_allclose(Ja, Jn, atol=1e-6 * np.abs(Jn).max())
+
+
 def test_control_relevant_beats_plain_least_squares(setup, measured, fitted):
     C, w, _ = setup
     frf, _ = measured
@@ -139,9 +219,20 @@ def test_control_relevant_beats_plain_least_squares(setup, measured, fitted):
     crit_ls = control_relevant_criterion(plain.P_hat, frf.T, frf.f, C, w)
     assert crit_cr < crit_ls
     # the baseline does what it claims: its unweighted plant error is below the
-    # control-relevant model's
+    # control-relevant model's; the rigid-body poles are held, the flexible part is stable
     rms_cr = np.sqrt(np.mean(np.abs(frf.plant - freqresp(fitted.P_hat, frf.f)) ** 2))
     assert plain.rms_error < rms_cr
+    ev = np.linalg.eigvals(np.asarray(plain.P_hat.A))
+    assert np.sum(np.abs(ev - 1) < 1e-12) == 4 and np.max(np.abs(ev[np.abs(ev - 1) > 1e-12])) < 1
+    # noise-weighted LS (1 / sigma per line): Cexp stabilizes it, control-relevant still lower
+    sig = plant_frf_sigma(frf)
+    Pt = true_plant_frf(frf.f)
+    ratio = np.linalg.norm(frf.plant - Pt, axis=(1, 2)) / sig
+    assert 0.3 < np.median(ratio) < 3  # sigma is the actual error level
+    wls = fit_plain_ls(frf.plant, frf.f, n=8, line_weights=1 / sig)
+    assert max(abs(closed_loop_poles(wls.P_hat, C))) < 1
+    _rigid_body_checks(wls.P_hat)
+    assert crit_cr < control_relevant_criterion(wls.P_hat, frf.T, frf.f, C, w)
 
 
 def test_bad_fit_input(setup, measured):
@@ -151,6 +242,8 @@ def test_bad_fit_input(setup, measured):
         fit_control_relevant(cf, lcf, w, C, n=3)
     with pytest.raises(OrderTooLowError, match=r"n = 1 is below the 2 integrating"):
         fit_plain_ls(cf.NoDo[:, :2], cf.f, n=1, rigid_body_poles=2)
+    with pytest.raises(FitError, match="line_weights must be 1000"):
+        fit_plain_ls(cf.NoDo[:, :2], cf.f, n=8, line_weights=np.ones(3))
     bad = CoprimeFactorFRF(f=cf.f, lines=cf.lines, NoDo=np.where(np.arange(cf.f.size)[:, None, None]
                                                                  == 7, np.nan, cf.NoDo),
                            cov=cf.cov, var=cf.var, dof=cf.dof, T=cf.T)

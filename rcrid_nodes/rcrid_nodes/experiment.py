@@ -257,8 +257,10 @@ def _owing_node(procs: dict[str, NodeProcess], recorder_status: dict[str, Any] |
 
     plant, ctrl, exc = beat("plant_node"), beat("controller_node"), beat("excitation_node")
     k = plant.get("k", -1)
-    if plant.get("waiting") == "start":
-        return "plant_node (start: waiting for the plan and matched subscribers)"
+    for name, st in (("plant_node", plant), ("controller_node", ctrl),
+                     ("excitation_node", exc)):
+        if st.get("waiting", "start") == "start":
+            return f"{name} (start-up: waiting for the plan or matched subscribers)"
     if "/excitation/" in str(ctrl.get("waiting", "")):
         return (f"excitation_node (controller_node waits for {ctrl['waiting']} at sample "
                 f"{ctrl.get('k')}; excitation_node at y[{exc.get('k')}])")
@@ -371,6 +373,7 @@ def run_experiment(
                 + (f": {why}" if why else "") + f" [log: {procs[name].log_path}]")
 
     t_first: float | None = None
+    running = False
     done = 0
     try:
         say(f"plan {plan_path.name}: {total} samples; bag {bag_dir}")
@@ -396,8 +399,11 @@ def run_experiment(
             counts = _counts(status)
             done = min((counts.get(t, {}).get("count", 0) for t in _SAMPLE_TOPICS), default=0)
             plant_k = int((plant.latest()[0] or {}).get("k", -1))
-            if plant_k >= 0 and t_first is None:
+            if t_first is None and plant_k >= 0:
                 t_first = now  # y[0] is out: the lockstep loop runs
+            if not running and all((procs[n].latest()[0] or {}).get("waiting", "start") != "start"
+                                   for n in LOCKSTEP_NODES):
+                running = True  # every lockstep node is past discovery: stalls count now
             elapsed = now - (t_first or now)
             codes = {n: p.poll() for n, p in procs.items()}
             for name, code in codes.items():
@@ -418,11 +424,14 @@ def run_experiment(
             mark = (plant_k, sum(counts.get(t, {}).get("count", 0) for t in _SAMPLE_TOPICS))
             if mark != last_mark:
                 last_mark, last_change = mark, now
-            limit = start_timeout if t_first is None else stall_timeout
+            limit = stall_timeout if running else start_timeout
             if now - last_change > limit:
+                beats = "; ".join(
+                    f"{n} k={st.get('k')} waiting={st.get('waiting') or '-'}"
+                    for n in LOCKSTEP_NODES for st in [procs[n].latest()[0] or {}])
                 return result(False, f"stall: no progress for {now - last_change:.1f} s at "
                               f"sample {max(plant_k, 0)}/{total}: waiting for "
-                              f"{_owing_node(procs, status)}", done, elapsed)
+                              f"{_owing_node(procs, status)} [{beats}]", done, elapsed)
             if now >= next_report:
                 k_now = max(plant_k, 0)
                 rate = (k_now - rate_mark[1]) / (now - rate_mark[0]) / FS

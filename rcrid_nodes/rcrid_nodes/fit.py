@@ -7,9 +7,17 @@ The nominal model minimises the control-relevant criterion (9),
 Here it is evaluated at the measured lines from :class:`rcrid_nodes.frf.CoprimeFactorFRF`.
 
 Parametrization (numerically reliable at 2.5 kHz with ~1000 lines): ``P^`` is a discrete
-state-space system ``(A, B, C, 0)`` of order ``n`` with all entries free (the full
-parametrization; its similarity redundancy is harmless for Levenberg-Marquardt), so no
-polynomial basis in ``z`` or ``s`` is ever formed. ``D = 0`` is fixed: the rig has one
+state-space system ``(A, B, C, 0)`` of order ``n`` (:class:`Structure`) with
+``A = blkdiag(A_rb, A_f)``. The rigid-body block ``A_rb`` is fixed: for the default
+``rigid_body_poles = 4`` two Jordan blocks ``[[1, 1], [0, 1]]``, the ZOH double
+integrator ``1 / (m s^2)`` of each axis up to a state scaling, so ``P^`` holds exactly four
+poles at ``z = 1`` for every parameter value, as the model of the paper's Section V-B
+"clearly encompasses the two rigid-body modes". ``A_f`` (``n - 4`` states, the flexible
+part) and all of ``B`` and ``C`` are free (its similarity redundancy is harmless for
+Levenberg-Marquardt), so no polynomial basis in ``z`` or ``s`` is ever formed. Without
+the fixed block a free order-8 fit of closed-loop data leaves the integrators out: the loop
+gain hides the plant below a few Hz, and the fit placed spurious resonances near 1.4 Hz
+with a finite DC gain there. ``D = 0`` is fixed: the rig has one
 sample of computational delay plus the ZOH, so the true plant is strictly proper, and a
 strictly proper model keeps ``De~ + Ne~2 V2^-1 P^`` equal to ``De~`` at ``z = inf`` (well
 posed for every parameter value).
@@ -20,17 +28,25 @@ Steps:
    plant response ``No Do^-1`` at the lines. The basis ``z_k^i`` on the unit circle has
    unit modulus, so the block-Hankel data matrix is well conditioned; every line is scaled
    by a control-relevant weight (the first-order sensitivity of (10) to plant errors) or
-   left unscaled, and several row dimensions ``q`` give several starts.
+   left unscaled, and several row dimensions ``q`` give several starts. Each estimate is
+   made structured by :func:`structured_start`: the ``r`` eigenvalues nearest ``z = 1``
+   are split off by an ordered Schur form and replaced by ``A_rb``, the rest gives
+   ``(A_f, C_f)``, and ``B = [B_rb; B_f]`` (rigid-body gains included) follows by linear
+   least squares over all lines. This start is exact for noise-free data of the true order.
 2. Levenberg-Marquardt (:func:`levenberg_marquardt`) on the weighted residual
    ``W_k ([No; Do]_k - [N^; D^]_k)`` with the analytic Jacobian of (12):
-   ``d[N^; D^] = [I - N^ E; -D^ E] dP^ D^`` with ``E = Ne~2 V2^-1``.
+   ``d[N^; D^] = [I - N^ E; -D^ E] dP^ D^`` with ``E = Ne~2 V2^-1`` and
+   ``dP^ = C R dA_f R B + C R dB + dC R B`` (``R = (zI - A)^-1``, only the ``A_f`` block of
+   ``dA`` nonzero).
 3. Lawson iterative reweighting per line, ``w_k <- w_k s_k / sum(w s)`` with ``s_k`` the
    largest singular value of the weighted residual at line ``k``, moves the weighted
    2-norm fit towards the infinity norm (10). The best iterate over all starts and
    reweighting steps, among models that ``C`` stabilizes, is returned.
 
-The baseline :func:`fit_plain_ls` uses the same parametrization and optimizer on the
-unweighted plant residual ``P_data - P^`` (no weights, no Lawson steps).
+The baseline :func:`fit_plain_ls` uses the same parametrization, start and optimizer on
+the unweighted plant residual ``P_data - P^`` (no Lawson steps), with the flexible block
+kept stable; optional line weights give the noise-weighted variant (``1 / sigma_k`` from
+:func:`plant_frf_sigma`).
 """
 
 from __future__ import annotations
@@ -40,6 +56,7 @@ from dataclasses import dataclass
 
 import control
 import numpy as np
+import scipy.linalg
 
 from rcrid_nodes.errors import RcridError
 from rcrid_nodes.factorizations import (
@@ -48,7 +65,7 @@ from rcrid_nodes.factorizations import (
     closed_loop_poles,
     control_relevant_rcf,
 )
-from rcrid_nodes.frf import CoprimeFactorFRF
+from rcrid_nodes.frf import ClosedLoopFRF, CoprimeFactorFRF
 from rcrid_nodes.lti import TS, freqresp, unit_circle
 from rcrid_nodes.weights import Weights
 
@@ -97,6 +114,8 @@ class FitResult:
         Description of the start that gave the returned model.
     wall_time : float
         Seconds spent in :func:`fit_control_relevant`.
+    rigid_body_poles : int
+        Poles of ``P^`` fixed at ``z = 1`` (the leading block of ``P_hat.A``).
     """
 
     P_hat: control.StateSpace
@@ -113,6 +132,7 @@ class FitResult:
     starts: int
     best_start: str
     wall_time: float
+    rigid_body_poles: int = RIGID_BODY_POLES
 
     @property
     def n_lines(self) -> int:
@@ -136,6 +156,8 @@ class PlainFit:
         Jacobian evaluations.
     wall_time : float
         Seconds.
+    rigid_body_poles : int
+        Poles of ``P^`` fixed at ``z = 1``.
     """
 
     P_hat: control.StateSpace
@@ -143,26 +165,86 @@ class PlainFit:
     rms_error: float
     iterations: int
     wall_time: float
+    rigid_body_poles: int = RIGID_BODY_POLES
 
 
 # ---------------------------------------------------------------------------------------
 # parametrization
 
 
-def _unpack(theta: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    A = theta[: n * n].reshape(n, n)
-    B = theta[n * n: n * n + 2 * n].reshape(n, 2)
-    C = theta[n * n + 2 * n:].reshape(2, n)
-    return A, B, C
+@dataclass(frozen=True)
+class Structure:
+    """State-space structure of ``P^``: ``r`` poles fixed at ``z = 1`` plus ``n - r`` free states.
+
+    ``A = blkdiag(A_rb, A_f)`` with the fixed rigid-body block ``A_rb`` (``r // 2`` Jordan
+    blocks ``[[1, 1], [0, 1]]``, the ZOH double integrator of one axis up to a state scaling,
+    and one ``[1]`` if ``r`` is odd) and the free ``(n - r) x (n - r)`` flexible block
+    ``A_f``; ``B`` (``n x 2``) and ``C`` (``2 x n``) are free, ``D = 0``. The parameter
+    vector is ``theta = [vec A_f, vec B, vec C]`` (row-major).
+
+    Attributes
+    ----------
+    n : int
+        McMillan degree of the model.
+    r : int
+        Number of poles held exactly at ``z = 1`` (rigid-body poles).
+    """
+
+    n: int
+    r: int
+
+    @property
+    def nf(self) -> int:
+        """Order of the free (flexible) part ``n - r``."""
+        return self.n - self.r
+
+    @property
+    def n_par(self) -> int:
+        """Number of real parameters."""
+        return self.nf * self.nf + 4 * self.n
+
+    def a_rb(self) -> np.ndarray:
+        """The fixed ``r x r`` block: Jordan blocks of size 2 (one of size 1 if ``r`` odd)."""
+        A = np.eye(self.r)
+        for i in range(self.r // 2):
+            A[2 * i, 2 * i + 1] = 1.0
+        return A
+
+    def unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A, B, C)`` of a parameter vector."""
+        n, r, nf = self.n, self.r, self.nf
+        A = np.zeros((n, n))
+        A[:r, :r] = self.a_rb()
+        A[r:, r:] = theta[: nf * nf].reshape(nf, nf)
+        B = theta[nf * nf: nf * nf + 2 * n].reshape(n, 2)
+        C = theta[nf * nf + 2 * n:].reshape(2, n)
+        return A, B, C
+
+    def pack(self, A_f: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """Parameter vector of the flexible block ``A_f`` and the full ``B``, ``C``."""
+        return np.concatenate([np.asarray(A_f, float).ravel(), np.asarray(B, float).ravel(),
+                               np.asarray(C, float).ravel()])
+
+    def c_rb(self, p: int = 2) -> np.ndarray:
+        """Output map of the rigid-body block used at initialisation (``p x r``).
+
+        Jordan block ``i`` feeds output ``i mod p`` through its first state. For ``r = 4``
+        and ``B_rb`` free this realises every ``R2 / (z - 1)^2 + R1 / (z - 1)`` (real
+        2x2 ``R1``, ``R2``): block ``i`` gives ``y_i = b_i1^T u / (z - 1) + b_i2^T u /
+        (z - 1)^2``.
+        """
+        Cr = np.zeros((p, self.r))
+        for i in range(self.r // 2):
+            Cr[i % p, 2 * i] = 1.0
+        if self.r % 2:
+            Cr[(self.r // 2) % p, self.r - 1] = 1.0
+        return Cr
 
 
-def _pack(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
-    return np.concatenate([A.ravel(), B.ravel(), C.ravel()])
-
-
-def _response(theta: np.ndarray, n: int, z: np.ndarray):
+def _response(theta: np.ndarray, st: Structure, z: np.ndarray):
     """``G_k = C (z_k I - A)^-1 B`` with the factors ``C R_k`` and ``R_k B``."""
-    A, B, C = _unpack(theta, n)
+    A, B, C = st.unpack(theta)
+    n = st.n
     M = z[:, None, None] * np.eye(n) - A
     RB = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (z.size, n, 2)))
     CR = np.swapaxes(np.linalg.solve(np.swapaxes(M, 1, 2),
@@ -174,27 +256,32 @@ def _to_real(x: np.ndarray) -> np.ndarray:
     return np.concatenate([x.real.ravel(), x.imag.ravel()])
 
 
-def _jac_blocks(left: np.ndarray, CR: np.ndarray, RB: np.ndarray, right: np.ndarray) -> np.ndarray:
-    """Jacobian of ``left_k dG_k right_k`` w.r.t. ``[vec A, vec B, vec C]`` (row-major).
+def _jac_blocks(left: np.ndarray, CR: np.ndarray, RB: np.ndarray, right: np.ndarray,
+                r: int) -> np.ndarray:
+    """Jacobian of ``left_k dG_k right_k`` w.r.t. ``[vec A_f, vec B, vec C]`` (row-major).
 
-    Shapes: ``left (nf, q, 2)``, ``right (nf, 2, r)``; returns ``(nf, q, r, n_par)``.
+    ``dG = C R dA R B + C R dB + dC R B`` with ``R = (zI - A)^-1``; only the flexible
+    block ``A[r:, r:]`` of ``A`` is free (the rigid-body block is fixed).
+    Shapes: ``left (nf, q, 2)``, ``right (nf, 2, s)``; returns ``(nf, q, s, n_par)``.
     """
     a = left @ CR  # (nf, q, n)
-    b = RB @ right  # (nf, n, r)
+    b = RB @ right  # (nf, n, s)
     nf, q, n = a.shape
-    r = b.shape[2]
-    JA = np.einsum("kpi,kjs->kpsij", a, b).reshape(nf, q, r, n * n)
-    JB = np.einsum("kpi,kjs->kpsij", a, right).reshape(nf, q, r, n * 2)
-    JC = np.einsum("kpi,kjs->kpsij", left, b).reshape(nf, q, r, 2 * n)
+    s = b.shape[2]
+    m = n - r
+    JA = np.einsum("kpi,kjs->kpsij", a[:, :, r:], b[:, r:, :]).reshape(nf, q, s, m * m)
+    JB = np.einsum("kpi,kjs->kpsij", a, right).reshape(nf, q, s, n * 2)
+    JC = np.einsum("kpi,kjs->kpsij", left, b).reshape(nf, q, s, 2 * n)
     return np.concatenate([JA, JB, JC], axis=3)
 
 
 class _CoprimeProblem:
     """Weighted coprime-factor residual (10) with (12) and its analytic Jacobian."""
 
-    def __init__(self, data: CoprimeFactorFRF, lcf: CoinnerLCF, weights: Weights, n: int):
+    def __init__(self, data: CoprimeFactorFRF, lcf: CoinnerLCF, weights: Weights,
+                 st: Structure):
         f = data.f
-        self.n = n
+        self.st = st
         self.z = unit_circle(f)
         self.NoDo = data.NoDo
         self.De = freqresp(lcf.De, f)
@@ -211,7 +298,7 @@ class _CoprimeProblem:
         return np.concatenate([G @ D, D], axis=1)
 
     def weighted_error(self, theta: np.ndarray) -> np.ndarray:
-        G, _, _ = _response(theta, self.n, self.z)
+        G, _, _ = _response(theta, self.st, self.z)
         return self.W @ (self.NoDo - self.factors(G))
 
     def residual(self, theta: np.ndarray) -> np.ndarray:
@@ -219,39 +306,43 @@ class _CoprimeProblem:
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
         self.njev += 1
-        G, CR, RB = _response(theta, self.n, self.z)
+        G, CR, RB = _response(theta, self.st, self.z)
         ND = self.factors(G)
         N, D = ND[:, :2], ND[:, 2:]
         L = np.concatenate([np.eye(2) - N @ self.E, -D @ self.E], axis=1)  # (nf, 4, 2)
-        J = -_jac_blocks(self.sqrt_w[:, None, None] * (self.W @ L), CR, RB, D)
+        J = -_jac_blocks(self.sqrt_w[:, None, None] * (self.W @ L), CR, RB, D, self.st.r)
         J = J.reshape(-1, J.shape[-1])
         return np.concatenate([J.real, J.imag], axis=0)
 
 
 class _PlainProblem:
-    """Unweighted plant residual ``P_data - P^`` and its Jacobian."""
+    """Plant residual ``w_k (P_data_k - P^_k)`` (``w_k = 1``: unweighted) and its Jacobian."""
 
-    def __init__(self, P: np.ndarray, f: np.ndarray, n: int):
-        self.n = n
+    def __init__(self, P: np.ndarray, f: np.ndarray, st: Structure,
+                 line_weights: np.ndarray | None = None):
+        self.st = st
         self.z = unit_circle(f)
+        self.w = (np.ones(f.size) if line_weights is None
+                  else np.asarray(line_weights, dtype=float))[:, None, None]
         self.P = P
         self.njev = 0
-        self.eye = np.broadcast_to(np.eye(2, dtype=complex), (f.size, 2, 2))
+        self.left = self.w * np.broadcast_to(np.eye(2, dtype=complex), (f.size, 2, 2))
+        self.right = np.broadcast_to(np.eye(2, dtype=complex), (f.size, 2, 2))
 
     def residual(self, theta: np.ndarray) -> np.ndarray:
-        G, _, _ = _response(theta, self.n, self.z)
-        return _to_real(self.P - G)
+        G, _, _ = _response(theta, self.st, self.z)
+        return _to_real(self.w * (self.P - G))
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
         self.njev += 1
-        _, CR, RB = _response(theta, self.n, self.z)
-        J = -_jac_blocks(self.eye, CR, RB, self.eye)
+        _, CR, RB = _response(theta, self.st, self.z)
+        J = -_jac_blocks(self.left, CR, RB, self.right, self.st.r)
         J = J.reshape(-1, J.shape[-1])
         return np.concatenate([J.real, J.imag], axis=0)
 
 
 def levenberg_marquardt(residual, jacobian, theta: np.ndarray, max_iter: int = 100,
-                        ftol: float = 1e-10) -> tuple[np.ndarray, int]:
+                        ftol: float = 1e-10, feasible=None) -> tuple[np.ndarray, int]:
     """Levenberg-Marquardt with Marquardt scaling on the normal equations.
 
     Parameters
@@ -264,6 +355,9 @@ def levenberg_marquardt(residual, jacobian, theta: np.ndarray, max_iter: int = 1
         Maximum number of Jacobian evaluations (Gauss-Newton steps).
     ftol : float
         Stop when an accepted step lowers the cost by less than this fraction.
+    feasible : callable, optional
+        ``feasible(theta) -> bool``; a trial step into an infeasible point is rejected like
+        a step that raises the cost (more damping), so a feasible start stays feasible.
 
     Returns
     -------
@@ -298,6 +392,9 @@ def levenberg_marquardt(residual, jacobian, theta: np.ndarray, max_iter: int = 1
                 lam *= 10.0
                 continue
             trial = theta + step
+            if feasible is not None and not feasible(trial):
+                lam *= 4.0
+                continue
             r_new = residual(trial)
             cost_new = float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
             if cost_new < cost:
@@ -317,7 +414,8 @@ def levenberg_marquardt(residual, jacobian, theta: np.ndarray, max_iter: int = 1
 
 
 def fd_subspace(P: np.ndarray, f: np.ndarray, n: int, q: int,
-                line_weights: np.ndarray | None = None) -> np.ndarray:
+                line_weights: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Frequency-domain subspace estimate of a strictly proper ``(A, B, C)`` of order ``n``.
 
     Parameters
@@ -335,8 +433,9 @@ def fd_subspace(P: np.ndarray, f: np.ndarray, n: int, q: int,
 
     Returns
     -------
-    numpy.ndarray
-        Parameter vector ``[vec A, vec B, vec C]`` (row-major), ``D = 0``.
+    A, B, C : numpy.ndarray
+        Unstructured realization (``n x n``, ``n x m``, ``p x n``), ``D = 0``;
+        :func:`structured_start` imposes the rigid-body poles on it.
 
     Notes
     -----
@@ -376,7 +475,92 @@ def fd_subspace(P: np.ndarray, f: np.ndarray, n: int, q: int,
     rhs = (w[:, None, None] * P).reshape(nf * p, m)
     B = np.linalg.lstsq(np.vstack([Mtx.real, Mtx.imag]), np.vstack([rhs.real, rhs.imag]),
                         rcond=None)[0]
-    return _pack(A, B, C)
+    return A, B, C
+
+
+def _input_ls(P: np.ndarray, z: np.ndarray, A: np.ndarray, C: np.ndarray,
+              w: np.ndarray) -> np.ndarray:
+    """``B`` minimising ``sum_k w_k^2 ||P_k - C (z_k I - A)^-1 B||_F^2`` (linear in ``B``)."""
+    nf, p, _ = P.shape
+    n = A.shape[0]
+    CR = np.swapaxes(np.linalg.solve(np.swapaxes(z[:, None, None] * np.eye(n) - A, 1, 2),
+                                     np.broadcast_to(C.T.astype(complex), (nf, n, p))), 1, 2)
+    Mtx = (w[:, None, None] * CR).reshape(nf * p, n)
+    rhs = (w[:, None, None] * P).reshape(nf * p, -1)
+    Mr = np.vstack([Mtx.real, Mtx.imag])
+    scale = np.linalg.norm(Mr, axis=0)
+    scale[scale == 0] = 1.0
+    B = np.linalg.lstsq(Mr / scale, np.vstack([rhs.real, rhs.imag]), rcond=None)[0]
+    return B / scale[:, None]
+
+
+def structured_start(P: np.ndarray, f: np.ndarray, A: np.ndarray, C: np.ndarray,
+                     st: Structure, line_weights: np.ndarray | None = None) -> np.ndarray:
+    """Impose the rigid-body structure on an unstructured ``(A, C)`` and re-fit ``B``.
+
+    Parameters
+    ----------
+    P : numpy.ndarray
+        ``(nf, 2, 2)`` plant FRF.
+    f : numpy.ndarray
+        ``(nf,)`` frequencies [Hz].
+    A, C : numpy.ndarray
+        Order-``n`` unstructured estimate (e.g. from :func:`fd_subspace`).
+    st : Structure
+        Target structure (``r`` poles at ``z = 1``).
+    line_weights : numpy.ndarray, optional
+        ``(nf,)`` weight per line of the least-squares fit of ``B``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Parameter vector of ``st``.
+
+    Notes
+    -----
+    The real Schur form of ``A`` is ordered so that the ``r`` eigenvalues closest to
+    ``z = 1`` (the rigid-body cluster a subspace estimate places near 1) lead; a Sylvester
+    equation decouples them, and the trailing block with its output map gives the free
+    flexible part ``(A_f, C_f)``. The leading block is replaced by the exact rigid-body
+    block of :class:`Structure` with the output map :meth:`Structure.c_rb`, which with a
+    free ``B_rb`` realises any ``R2 / (z - 1)^2 + R1 / (z - 1)``. ``B = [B_rb; B_f]``
+    then follows by linear least squares over all lines. For noise-free data of the
+    true order the subspace estimate is exact, so this start is exact too. If a complex
+    pair straddles the cut, the cluster takes one eigenvalue more and the flexible part is
+    padded with a state at ``z = 0``.
+    """
+    n, r, m = st.n, st.r, st.nf
+    w = np.ones(f.size) if line_weights is None else np.asarray(line_weights, float)
+    A_f = np.zeros((m, m))
+    C_f = np.zeros((2, m))
+    if m > 0:
+        d = np.sort(np.abs(np.linalg.eigvals(A) - 1.0))
+        k = r
+        if 0 < k < n and d[k] == d[k - 1]:
+            k += 1  # a conjugate pair straddles the cut: both go to the cluster
+        cut = -1.0 if k == 0 else (np.inf if k >= n else 0.5 * (d[k - 1] + d[k]))
+        T, Z, sdim = scipy.linalg.schur(A, output="real",
+                                        sort=lambda x, y: abs(complex(x, y) - 1.0) < cut)
+        Cz = C @ Z
+        Cf_all = Cz[:, sdim:]
+        if 0 < sdim < n:
+            X = scipy.linalg.solve_sylvester(T[:sdim, :sdim], -T[sdim:, sdim:],
+                                             -T[:sdim, sdim:])
+            Cf_all = Cz[:, :sdim] @ X + Cf_all
+        Af_all = T[sdim:, sdim:]
+        kf = min(n - sdim, m)
+        if 0 < kf < n - sdim and Af_all[kf, kf - 1] != 0.0:
+            kf -= 1  # keep 2x2 bumps of the quasi-triangular form whole
+        A_f[:kf, :kf] = Af_all[:kf, :kf]
+        C_f[:, :kf] = Cf_all[:, :kf]
+        if kf < m:  # padding state(s) at z = 0 with a small output map
+            C_f[0, kf:] = 1e-3 * max(float(np.abs(Cf_all).max(initial=0.0)), 1e-12)
+    Cfull = np.hstack([st.c_rb(2), C_f])
+    Afull = np.zeros((n, n))
+    Afull[:r, :r] = st.a_rb()
+    Afull[r:, r:] = A_f
+    B = _input_ls(P, unit_circle(f), Afull, Cfull, w)
+    return st.pack(A_f, B, Cfull)
 
 
 # ---------------------------------------------------------------------------------------
@@ -395,13 +579,14 @@ def _check_order(n: int, rigid_body_poles: int) -> None:
         )
 
 
-def _system(theta: np.ndarray, n: int) -> control.StateSpace:
-    A, B, C = _unpack(theta, n)
+def _system(theta: np.ndarray, st: Structure) -> control.StateSpace:
+    A, B, C = st.unpack(theta)
     return control.ss(A, B, C, np.zeros((2, 2)), TS)
 
 
-def _starts(P: np.ndarray, f: np.ndarray, n: int, weighted: np.ndarray | None,
+def _starts(P: np.ndarray, f: np.ndarray, st: Structure, weighted: np.ndarray | None,
             n_starts: int) -> list[tuple[str, np.ndarray]]:
+    n = st.n
     qs = [n + 1, 2 * n, n // 2 + 2]
     specs = []
     for q in qs:
@@ -411,8 +596,9 @@ def _starts(P: np.ndarray, f: np.ndarray, n: int, weighted: np.ndarray | None,
     out = []
     for name, q, w in specs[:n_starts]:
         try:
-            theta = fd_subspace(P, f, n, q, w)
-        except np.linalg.LinAlgError:
+            A, _, Cs = fd_subspace(P, f, n, q, w)
+            theta = structured_start(P, f, A, Cs, st, w)
+        except (np.linalg.LinAlgError, ValueError):
             continue
         if np.all(np.isfinite(theta)):
             out.append((name, theta))
@@ -462,8 +648,9 @@ def fit_control_relevant(
     n : int
         McMillan degree of ``P^`` (default 8: two rigid-body modes, two resonances).
     rigid_body_poles : int
-        Integrating poles the model must contain (default 4: a double integrator per
-        axis, known from the mechanics). ``n`` below it is refused.
+        Poles held exactly at ``z = 1`` (default 4: a double integrator per axis, known
+        from the mechanics), as a fixed block of ``A`` (:class:`Structure`); the other
+        ``n - rigid_body_poles`` states are free. ``n`` below it is refused.
     n_starts : int
         Subspace initialisations tried (row dimensions ``q`` and line weightings).
     lawson_iterations : int
@@ -490,14 +677,18 @@ def fit_control_relevant(
 
     Notes
     -----
-    Minimises (10), which equals (9) by Theorem 3 because ``Ne~`` is co-inner. See the
-    module docstring for the parametrization and the algorithm.
+    Minimises (10), which equals (9) by Theorem 3 because ``Ne~`` is co-inner. ``P^``
+    has exactly ``rigid_body_poles`` poles at ``z = 1`` (a fixed block of ``A``) and
+    ``D = 0``; ``C`` must stabilize it, so ``N^``, ``D^`` of (12) are stable (``D^`` then
+    has the transmission zeros at ``z = 1``). See the module docstring for the
+    parametrization and the algorithm.
     """
     t0 = time.perf_counter()
     _check_order(n, rigid_body_poles)
     if not np.all(np.isfinite(data.NoDo)):
         raise FitError("coprime-factor data [No; Do] contain NaN or Inf")
-    prob = _CoprimeProblem(data, lcf, weights, n)
+    st = Structure(int(n), int(rigid_body_poles))
+    prob = _CoprimeProblem(data, lcf, weights, st)
     f = data.f
     # plant response from the data for the initialisation only: Po = No Do^-1
     P_data = data.NoDo[:, :2] @ np.linalg.inv(data.NoDo[:, 2:])
@@ -506,7 +697,7 @@ def fit_control_relevant(
     L0 = np.concatenate([np.eye(2) - ND0[:, :2] @ prob.E, -ND0[:, 2:] @ prob.E], axis=1)
     cr_w = (np.linalg.norm(prob.W @ L0, ord=2, axis=(1, 2))
             * np.linalg.norm(ND0[:, 2:], ord=2, axis=(1, 2)))
-    starts = _starts(P_data, f, n, cr_w, n_starts)
+    starts = _starts(P_data, f, st, cr_w, n_starts)
     if not starts:
         raise FitError("no subspace initialisation could be computed from the data")
     best: tuple[float, np.ndarray, np.ndarray, str] | None = None
@@ -523,7 +714,7 @@ def fit_control_relevant(
             if not np.all(np.isfinite(s)):
                 break
             crit = float(s.max())
-            stable = max(abs(closed_loop_poles(_system(theta, n), C))) < 1.0
+            stable = max(abs(closed_loop_poles(_system(theta, st), C))) < 1.0
             if not stable:
                 unstable_seen += 1
             elif best is None or crit < best[0]:
@@ -538,19 +729,34 @@ def fit_control_relevant(
             f"({unstable_seen} candidates from {len(starts)} starts had unstable closed loops)"
         )
     crit, theta, s, name = best
-    P_hat = _system(theta, n)
+    P_hat = _system(theta, st)
     N_hat, D_hat = control_relevant_rcf(P_hat, lcf, weights, C)
     perf, n_grid = _dense_performance(P_hat, C, weights, f)
     return FitResult(
         P_hat=P_hat, N_hat=N_hat, D_hat=D_hat, order=n, criterion=crit,
         criterion_per_line=s, performance=perf, performance_grid=n_grid, f=f,
         iterations=prob.njev, lawson_iterations=lawson_iterations, starts=len(starts),
-        best_start=name, wall_time=time.perf_counter() - t0,
+        best_start=name, wall_time=time.perf_counter() - t0, rigid_body_poles=st.r,
     )
 
 
+def _flexible_stable(st: Structure):
+    """Feasibility test for :func:`levenberg_marquardt`: ``A_f`` has all poles in ``|z| < 1``."""
+    m = st.nf
+
+    def feasible(theta: np.ndarray) -> bool:
+        if m == 0:
+            return True
+        ev = np.linalg.eigvals(theta[: m * m].reshape(m, m))
+        return bool(np.all(np.isfinite(ev)) and np.max(np.abs(ev)) < 1.0)
+
+    return feasible
+
+
 def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
-                 rigid_body_poles: int = RIGID_BODY_POLES, max_iter: int = 200) -> PlainFit:
+                 rigid_body_poles: int = RIGID_BODY_POLES, max_iter: int = 200,
+                 line_weights: np.ndarray | None = None,
+                 stable_flexible: bool = True) -> PlainFit:
     """Baseline: order-``n`` model by plain unweighted least squares on the plant FRF.
 
     Parameters
@@ -562,14 +768,24 @@ def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
     n : int
         McMillan degree.
     rigid_body_poles : int
-        As in :func:`fit_control_relevant`.
+        Poles held exactly at ``z = 1``, as in :func:`fit_control_relevant`.
     max_iter : int
         Gauss-Newton steps of the Levenberg-Marquardt solve.
+    line_weights : numpy.ndarray, optional
+        ``(nf,)`` weight ``w_k`` per line; ``None`` (default) is the plain unweighted fit.
+        ``w_k = 1 / sigma_k`` with the FRF's noise level gives the classical
+        noise-weighted (open-loop, not control-relevant) fit.
+    stable_flexible : bool
+        Keep the free part ``A_f`` stable (default): Levenberg-Marquardt rejects steps
+        that would move one of its poles onto or outside the unit circle. The mechanics
+        has damped flexible modes, so this is part of the model structure, not a
+        weighting. Without it the unweighted fit spends free poles on noise at the lowest
+        lines and may end with unstable ones.
 
     Returns
     -------
     PlainFit
-        Model minimising ``sum_k ||P_data_k - P^_k||_F^2``.
+        Model minimising ``sum_k w_k^2 ||P_data_k - P^_k||_F^2``.
 
     Raises
     ------
@@ -578,9 +794,14 @@ def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
 
     Notes
     -----
-    Same parametrization and optimizer as :func:`fit_control_relevant`, unweighted
-    subspace start, no Lawson steps: the classical open-loop fit the paper's
-    control-relevant criterion (9) is compared against.
+    Same parametrization (:class:`Structure`: ``rigid_body_poles`` poles fixed at
+    ``z = 1``, ``n - rigid_body_poles`` free states), start (:func:`structured_start` on
+    an unweighted subspace estimate) and optimizer as :func:`fit_control_relevant`, no
+    Lawson steps: the classical open-loop fit the paper's control-relevant criterion (9)
+    is compared against. Whether ``Cexp`` stabilizes the result is not checked here.
+    On closed-loop data the plant FRF at the lowest lines is dominated by noise (the loop
+    suppresses the excitation's effect on ``y``), and an unweighted fit follows that
+    noise.
     """
     t0 = time.perf_counter()
     _check_order(n, rigid_body_poles)
@@ -588,13 +809,50 @@ def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
     f = np.asarray(f, dtype=float)
     if not np.all(np.isfinite(P)):
         raise FitError("plant FRF contains NaN or Inf")
-    prob = _PlainProblem(P, f, n)
-    theta = fd_subspace(P, f, n, 2 * n)
-    theta, _ = levenberg_marquardt(prob.residual, prob.jacobian, theta, max_iter=max_iter)
-    P_hat = _system(theta, n)
+    st = Structure(int(n), int(rigid_body_poles))
+    if line_weights is not None:
+        line_weights = np.asarray(line_weights, dtype=float)
+        if line_weights.shape != f.shape or not np.all(np.isfinite(line_weights)) \
+                or np.any(line_weights < 0):
+            raise FitError(f"line_weights must be {f.size} finite non-negative numbers")
+    prob = _PlainProblem(P, f, st, line_weights)
+    A, _, Cs = fd_subspace(P, f, n, 2 * n, line_weights)
+    theta = structured_start(P, f, A, Cs, st, line_weights)
+    feasible = _flexible_stable(st) if stable_flexible else None
+    if feasible is not None and not feasible(theta):
+        m = st.nf
+        ev, V = np.linalg.eig(theta[: m * m].reshape(m, m))
+        ev = np.where(np.abs(ev) >= 0.999, 0.999 * ev / np.abs(ev), ev)  # reflect inside
+        theta[: m * m] = np.real(V @ np.diag(ev) @ np.linalg.inv(V)).ravel()
+    theta, _ = levenberg_marquardt(prob.residual, prob.jacobian, theta, max_iter=max_iter,
+                                   feasible=feasible)
+    P_hat = _system(theta, st)
     rms = float(np.sqrt(np.mean(np.abs(P - freqresp(P_hat, f)) ** 2)))
     return PlainFit(P_hat=P_hat, order=n, rms_error=rms, iterations=prob.njev,
-                    wall_time=time.perf_counter() - t0)
+                    wall_time=time.perf_counter() - t0, rigid_body_poles=st.r)
+
+
+def plant_frf_sigma(frf: ClosedLoopFRF) -> np.ndarray:
+    """First-order standard deviation per line of the plant FRF ``Po = T_yr1 T_ur1^-1``.
+
+    Parameters
+    ----------
+    frf : rcrid_nodes.frf.ClosedLoopFRF
+        Closed-loop FRF with its per-element variances ``T_var``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(nf,)`` ``sigma_k = ||T_ur1^-1||_2 sqrt(sum_ij var(dT_y - Po dT_u)_ij)``, from
+        ``dPo = (dT_y - Po dT_u) T_ur1^-1`` with independent element errors: the noise
+        level for the noise-weighted baseline ``fit_plain_ls(..., line_weights=1 /
+        sigma)``.
+    """
+    Ty, Tu = frf.T_r1[:, :2, :], frf.T_r1[:, 2:, :]
+    vy, vu = frf.T_var[:, :2, 2:], frf.T_var[:, 2:, 2:]
+    P = Ty @ np.linalg.inv(Tu)
+    v = vy + (np.abs(P) ** 2) @ vu
+    return np.linalg.norm(np.linalg.inv(Tu), ord=2, axis=(1, 2)) * np.sqrt(v.sum(axis=(1, 2)))
 
 
 def control_relevant_criterion(P_hat: control.StateSpace, T: np.ndarray, f: np.ndarray,

@@ -8,14 +8,20 @@ from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-#: Sample streams: reliable, keep-last 5000 (2 s at 2.5 kHz), volatile.  Deep enough that
-#: a subscriber (the recorder) may lag by two seconds without losing a sample; the recorder
-#: checks the sample index of every message, so a loss could never pass silently.
+#: Sample streams: reliable, keep-last 5000 (2 s at 2.5 kHz), transient-local.  Deep enough
+#: that a subscriber (the recorder) may lag by two seconds without losing a sample; the
+#: recorder checks the sample index of every message, so a loss can never pass silently.
+#:
+#: Transient-local, not volatile (a deviation from docs/design.md): a publisher starts when
+#: its *writer* has matched every reader, but Fast DDS matches the two sides of a pair
+#: independently, and a volatile reader that matches the writer a moment later skips what
+#: was sent before (seen here: the controller missing y[0] under load, a lockstep deadlock).
+#: A transient-local reader fetches those first samples from the writer's history instead.
 EXPERIMENT_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=5000,
     reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
 #: Latched descriptions (plan, controller, results): the last message reaches late joiners.

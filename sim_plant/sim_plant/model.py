@@ -35,7 +35,10 @@ The rigid body is ``Minv = [[1/20, k], [k, 1/22]] 1/kg`` with a coupling
 ``k = 0.02 / 21`` (2 % of the mean inverse mass, centre-of-mass offset).
 
 Operating conditions (stage positions, :data:`CONDITIONS`) scale the flexible-mode
-frequencies by a few percent, rotate the input shapes ``b_i`` by a few degrees
+frequencies (the two 200 Hz modes by 0.15-0.25 %, the higher modes by 1-3 %; a
+0.2 % shift of a mode with zeta = 0.01 already moves its peak by a fifth of its
+half-power bandwidth, which is what the validation experiments see), rotate the input
+shapes ``b_i`` by up to a degree (200 Hz modes) or a few degrees (higher modes)
 (the actuator lever arm changes with position) and change the rigid-body coupling
 ``k``; the output shapes ``c_i`` (sensor positions) and the masses stay put. See
 :data:`_CONDITION_PARAMETERS` for the exact numbers.

@@ -143,9 +143,11 @@ class PlantNode(Node):
                     if stop.requested:
                         self.get_logger().warning(f"interrupted at sample {k} of {self._total}")
                         return False
-                    if now - t_wait > stall:
+                    # u[0] may wait for the controller's own discovery: start-up time
+                    limit = self._start_timeout if k == 0 else stall
+                    if now - t_wait > limit:
                         raise RigError(
-                            f"plant_node: stall: no u[{k}] on {TOPIC_U} for {stall} s "
+                            f"plant_node: stall: no u[{k}] on {TOPIC_U} for {limit} s "
                             f"(controller_node not answering)"
                         )
             sim.step(np.array(self._u))
