@@ -152,18 +152,46 @@ def bagwriter_rate(n: int = 100_000) -> float:
         return n / (time.perf_counter() - t0)
 
 
-def rig(domain_id: int) -> tuple[float, float, int]:
-    """(RTF, recorder messages/s, samples) of the full rig on the bench plan."""
-    from rcrid_nodes.experiment import run_experiment
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _machine_busy() -> tuple[float, float]:
+    """(busy, total) jiffies of all cores from /proc/stat."""
+    v = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+    idle = v[3] + v[4]
+    return sum(v) - idle, sum(v)
+
+
+def rig(domain_id: int) -> tuple[float, float, int, dict[str, float], float]:
+    """RTF, recorder messages/s, samples, CPU share per node and machine load during the run."""
+    from rcrid_nodes.experiment import Progress, run_experiment
+
+    marks: list[tuple[float, dict[str, float], tuple[float, float]]] = []
+
+    def sample(p: Progress) -> None:
+        try:
+            marks.append((time.monotonic(), {n: _cpu_seconds(pid) for n, pid in p.pids.items()},
+                          _machine_busy()))
+        except OSError:
+            pass
 
     with tempfile.TemporaryDirectory() as tmp:
         plan = Path(tmp) / "bench_plan.yaml"
         plan.write_text(yaml.safe_dump(BENCH_PLAN))
-        run = run_experiment(plan, Path(tmp) / "bags" / "bench", domain_id=domain_id)
+        run = run_experiment(plan, Path(tmp) / "bags" / "bench", domain_id=domain_id,
+                             progress=sample)
         if not run.ok:
             raise RuntimeError(run.error)
         written = sum(v["count"] for v in run.final_status["topics"].values())
-        return run.rtf, written / run.wall_time, run.samples_done
+    cpu: dict[str, float] = {}
+    load = float("nan")
+    if len(marks) >= 3:
+        (t1, c1, m1), (t2, c2, m2) = marks[1], marks[-1]
+        cpu = {n: (c2[n] - c1[n]) / (t2 - t1) for n in c1}
+        load = (m2[0] - m1[0]) / max(m2[1] - m1[1], 1) * (os.cpu_count() or 1)
+    return run.rtf, written / run.wall_time, run.samples_done, cpu, load
 
 
 def main() -> None:
@@ -171,8 +199,9 @@ def main() -> None:
     domain = 90 + os.getpid() % 10
     bare = pingpong(False, domain)
     with_rec = pingpong(True, domain)
-    rtf, rec_rate, n = rig(domain)
+    rtf, rec_rate, n, cpu, load = rig(domain)
     writer = bagwriter_rate()
+    cores = os.cpu_count() or 1
     rows = [
         ("pingpong (2 processes, raw + WaitSet)", f"{bare:8.0f} /s", f"RTF ceiling {bare / FS:.2f}"),
         ("pingpong + recorder process", f"{with_rec:8.0f} /s", f"RTF ceiling {with_rec / FS:.2f}"),
@@ -183,12 +212,24 @@ def main() -> None:
     print(f"{'measurement':42s} {'rate':>14s}  note")
     for name, rate, note in rows:
         print(f"{name:42s} {rate:>14s}  {note}")
+    if cpu:
+        shares = ", ".join(f"{k.removesuffix('_node')} {100 * v:.0f} %" for k, v in cpu.items())
+        print(f"CPU during the rig run: {shares}; all processes on the machine "
+              f"{load:.2f} of {cores} cores busy")
     print(f"rig / bare ping-pong: {rtf * FS / bare:.2f}; target RTF >= {TARGET_RTF}: "
           f"{'met' if rtf >= TARGET_RTF else 'NOT met'}")
     if rtf < TARGET_RTF:
-        print("limit: the lockstep loop runs at the speed of one rclpy round trip per sample "
-              "(plant -> controller -> plant), and the excitation and recorder processes share "
-              f"the {os.cpu_count()} cores with it (each sample is 5 DDS messages to record).")
+        saturated = load > 0.9 * cores
+        print("limit: " + (
+            f"the {cores} cores are saturated ({load:.2f} busy), partly by processes outside "
+            "the rig: the four rig processes and their DDS threads wait for a core on every "
+            "sample" if saturated else
+            "latency, not CPU: each sample is one plant -> controller -> plant round trip "
+            "through DDS plus the wake-ups of excitation and recorder (10 deliveries per "
+            "sample against 2 in the ping-pong)"))
+        if bare / FS < TARGET_RTF:
+            print(f"the bare ping-pong itself ({bare / FS:.2f}) is below the target on this "
+                  "machine now: the rig cannot beat its ceiling")
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import pytest
 import yaml
 from conftest import _claim_domain
 
-from rcrid_nodes.bag import read_bag
+from rcrid_nodes.bag import iter_raw_messages, read_bag
 from rcrid_nodes.experiment import (
     ExperimentError,
     Progress,
@@ -137,8 +137,11 @@ def _long_plan(tmp_path: Path) -> Path:
         ("recorder_node", signal.SIGKILL, "recorder_node exited with status -9"),
         ("controller_node", signal.SIGSTOP, "controller_node stalled: no heartbeat"),
         ("plant_node", signal.SIGSTOP, "plant_node stalled: no heartbeat"),
+        ("excitation_node", signal.SIGTERM, "excitation_node exited with status 143"),
+        ("plant_node", signal.SIGINT, "plant_node exited with status 130"),
     ],
-    ids=["kill-controller", "kill-recorder", "stall-controller", "stall-plant"],
+    ids=["kill-controller", "kill-recorder", "stall-controller", "stall-plant",
+         "term-excitation", "int-plant"],
 )
 def test_runner_names_faulty_node(tmp_path: Path, ros_domain: int, node: str, sig: int,
                                   expect: str) -> None:
@@ -157,6 +160,16 @@ def test_runner_names_faulty_node(tmp_path: Path, ros_domain: int, node: str, si
     assert run.samples_done < run.total_samples
     # every node process is gone afterwards
     assert all(code is not None for code in run.exit_codes.values()), run.exit_codes
+    if node == "recorder_node":
+        # SIGKILL: no summary, no metadata.yaml, but every completed chunk reads back
+        with pytest.warns(UserWarning):
+            ys = [m for m in iter_raw_messages(run.bag_dir / "fault_0.mcap",
+                                               topics=["/stage/y"], allow_truncated=True)]
+        assert len(ys) > 0
+    else:
+        # the recorder was stopped cleanly: the partial bag is complete and consistent
+        assert (run.bag_dir / "metadata.yaml").is_file()
+        assert run.final_status.get("final") is True
 
 
 def _node(module: str, env: dict[str, str], *params: str) -> subprocess.CompletedProcess:

@@ -18,8 +18,8 @@ controller_node:
 excitation_node:
   ros__parameters:
     plan_file: ""               # empty: config/default_plan.yaml
-    lead: 500                   # samples r runs ahead of y (refilled when half used)
-    poll_period: 0.01           # [s] sleep between batches of y (fewer wake-ups)
+    lead: 100                   # samples r runs ahead of y (refilled when half used)
+    poll_period: 0.004          # [s] sleep between batches of y (fewer wake-ups)
     min_subscribers: 2          # controller, recorder on /excitation/r1 and r2
     stall_timeout: 10.0
 recorder_node:

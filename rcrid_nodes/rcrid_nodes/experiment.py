@@ -118,7 +118,11 @@ def check_params_file(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]
 
 @dataclass
 class Progress:
-    """What the runner knows about a run, passed to the progress callback ~1 Hz."""
+    """What the runner knows about a run, passed to the progress callback ~1 Hz.
+
+    ``done`` is the plant's own sample index (lockstep progress), ``rtf`` the real-time
+    factor since y[0], ``pids`` the node processes by node name.
+    """
 
     done: int
     total: int | None
@@ -137,15 +141,17 @@ class ExperimentRun:
     error: str
     total_samples: int
     samples_done: int
-    wall_time: float  # from the first sample to the last [s]
+    wall_time: float  # lockstep time of ``timed_samples`` samples [s]
     exit_codes: dict[str, int | None]
     log_dir: Path
     final_status: dict[str, Any] = field(default_factory=dict)
+    timed_samples: int = 0  # samples 1..N-1 on success (u[0] waits for start-up)
 
     @property
     def rtf(self) -> float:
-        """Lockstep real-time factor: samples per second / 2500."""
-        return self.samples_done / self.wall_time / FS if self.wall_time > 0 else 0.0
+        """Lockstep real-time factor: samples per second / 2500 (start-up excluded)."""
+        n = self.timed_samples or self.samples_done
+        return n / self.wall_time / FS if self.wall_time > 0 else 0.0
 
 
 def _die_with_parent() -> None:  # runs in the child before exec
@@ -359,12 +365,12 @@ def run_experiment(
                 procs[name].stop()
                 procs[name].close()
 
-    def result(ok: bool, error: str, done: int, wall: float) -> ExperimentRun:
+    def result(ok: bool, error: str, done: int, wall: float, timed: int = 0) -> ExperimentRun:
         stop_all()
         codes = {n: p.poll() for n, p in procs.items()}
         status = procs["recorder_node"].latest()[0] if "recorder_node" in procs else None
         return ExperimentRun(bag_dir, ok, error, total, done, wall, codes, log_dir,
-                             status or {})
+                             status or {}, timed)
 
     def died(name: str, code: int) -> str:
         why = procs[name].last_error()
@@ -416,7 +422,9 @@ def run_experiment(
             if all(codes[n] == 0 for n in LOCKSTEP_NODES) and all(
                     counts.get(t, {}).get("count", 0) == total for t in _SAMPLE_TOPICS):
                 final = plant.latest()[0] or {}
-                wall = float(final.get("loop_s") or elapsed)  # the plant's own clock
+                # the plant's own clock over samples 1..N-1 (start-up excluded)
+                wall = float(final.get("loop_s") or elapsed)
+                timed = int(final.get("loop_samples") or done)
                 break
             silent = _silent_node(procs, now, stall_timeout, start_timeout)
             if silent:
@@ -447,8 +455,8 @@ def run_experiment(
         if rec_code != 0 or not status.get("final"):
             return result(False, f"recorder_node did not finalise the bag (status {rec_code}): "
                           f"{rec.last_error()}", done, wall)
-        say(f"complete: {done} samples in {wall:.1f} s, RTF {done / wall / FS:.2f}; "
-            f"bag {bag_dir}")
-        return result(True, "", done, wall)
+        say(f"complete: {done} samples, lockstep {timed / wall:.0f} samples/s, RTF "
+            f"{timed / wall / FS:.2f}; bag {bag_dir}")
+        return result(True, "", done, wall, timed)
     finally:
         stop_all()

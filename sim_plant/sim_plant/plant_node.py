@@ -129,6 +129,9 @@ class PlantNode(Node):
         spin_once, stall = self._loop.spin_once, self._stall_timeout
         t_loop = time.perf_counter()
         for k in range(self._total):
+            if stop.requested:
+                self.get_logger().warning(f"interrupted at sample {k} of {self._total}")
+                return False
             self._k, self._u = k, None
             beat(k)
             y = sim.output()
@@ -151,14 +154,16 @@ class PlantNode(Node):
                             f"(controller_node not answering)"
                         )
             sim.step(np.array(self._u))
+            if k == 0:  # time the lockstep rate from u[0] on: start-up discovery excluded
+                t_loop = time.perf_counter()
         publish_clock(encode_clock(self._total))
-        loop_s = time.perf_counter() - t_loop
-        beat(self._total, "done", force=True, loop_s=loop_s)
+        loop_s = time.perf_counter() - t_loop  # for samples 1..N-1
+        beat(self._total, "done", force=True, loop_s=loop_s, loop_samples=self._total - 1)
         late = wait_acked((self._y_pub, self._clock_pub), stall, lambda: beat(self._total, "ack"))
         if late:
             raise RigError(f"plant_node: {late} not acknowledged within {stall} s")
-        self.get_logger().info(f"done: {self._total} samples in {loop_s:.2f} s, "
-                               f"RTF {self._total * TS / loop_s:.2f}")
+        self.get_logger().info(f"done: {self._total} samples, lockstep RTF "
+                               f"{(self._total - 1) * TS / max(loop_s, 1e-9):.2f}")
         return True
 
 

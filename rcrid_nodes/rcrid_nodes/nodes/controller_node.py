@@ -144,16 +144,17 @@ class ControllerNode(Node):
             spin_once(0.02)  # y, r are queued (not lost) meanwhile
             beat(-1, "start")
         t_idle = None
+        self._compute_ready()  # samples may have arrived while waiting for the subscribers
         while self._k < self._total:
+            if stop.requested:
+                self.get_logger().warning(f"interrupted at sample {self._k} of {self._total}")
+                return False
             if spin_once(0.05):
                 t_idle = None
                 self._compute_ready()
                 beat(self._k)
                 continue
             beat(self._k, self._waiting_for())
-            if stop.requested:
-                self.get_logger().warning(f"interrupted at sample {self._k} of {self._total}")
-                return False
             if self._next[TOPIC_Y] == 0:
                 continue  # plant not started yet: no stall before the first sample
             now = time.monotonic()

@@ -34,8 +34,8 @@ from rcrid_nodes.rawio import (
 
 PARAMETERS = (
     ParamSpec("plan_file", "", "experiment plan YAML; empty: config/default_plan.yaml"),
-    ParamSpec("lead", 500, "samples the references run ahead of the last y received", 2, 4000),
-    ParamSpec("poll_period", 0.01, "sleep between batches of y (fewer wake-ups; must stay "
+    ParamSpec("lead", 100, "samples the references run ahead of the last y received", 2, 4000),
+    ParamSpec("poll_period", 0.004, "sleep between batches of y (fewer wake-ups; must stay "
               "well below lead / sample rate) [s]", 0.0, 0.05),
     ParamSpec("min_subscribers", 2, "matched subscriptions of r1 and r2 (controller, "
               "recorder) before the first reference is sent", 0, 64),
@@ -111,6 +111,10 @@ class ExcitationNode(Node):
         self._publish_until(self._next_y + self._lead)
         t_idle = None
         while self._next_y < self._total:
+            if stop.requested:
+                self.get_logger().warning(f"interrupted at sample {self._next_y} of "
+                                          f"{self._total}")
+                return False
             if spin_once(0.05):
                 t_idle = None
                 beat(self._next_y)
@@ -118,10 +122,6 @@ class ExcitationNode(Node):
                     time.sleep(self._poll_period)  # let y accumulate: one wake-up per batch
                 continue
             beat(self._next_y, TOPIC_Y)
-            if stop.requested:
-                self.get_logger().warning(f"interrupted at sample {self._next_y} of "
-                                          f"{self._total}")
-                return False
             if self._next_y == 0:
                 continue  # plant not started yet
             now = time.monotonic()

@@ -19,11 +19,13 @@ import json
 import struct
 import sys
 import time
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
+from rclpy.qos import ReliabilityPolicy
 
 from rcrid_nodes.bag import BagWriter
 from rcrid_nodes.errors import BagError
@@ -59,6 +61,8 @@ PARAMETERS = (
 
 _STAMP = struct.Struct("<iI")  # header.stamp (or Clock.clock) right after the encapsulation
 _LATCHED = (TOPIC_PLAN, TOPIC_CEXP)
+#: Smallest sample-topic subscription depth accepted: 1 s of lag at 2.5 kHz.
+MIN_DEPTH = 2500
 
 
 class TopicTally:
@@ -116,10 +120,15 @@ class RecorderNode(Node):
             handler = (self._latched_handler(topic) if topic in _LATCHED
                        else self._sample_handler(topic))
             self._loop.subscribe(message_class(type_name), topic, TOPIC_QOS[topic], handler)
-        self._written_since_flush = 0
+        for topic, qos in TOPIC_QOS.items():  # lossless by construction, checked here
+            if qos.reliability != ReliabilityPolicy.RELIABLE or (
+                    topic not in _LATCHED and qos.depth < MIN_DEPTH):
+                raise ConfigError(f"recorder_node: {topic}: subscription QoS must be reliable "
+                                  f"with depth >= {MIN_DEPTH}, got {qos}")
+        self._qos_checked: set[str] = set()
         self.get_logger().info(f"recording {len(RECORDED_TOPICS)} topics to {self.bag_dir}")
 
-    def _sample_handler(self, topic: str):  # noqa: ANN202 - closure
+    def _sample_handler(self, topic: str) -> Callable[[bytes], None]:
         tally, write, unpack = self._tally[topic], self._writer.write, _STAMP.unpack_from
 
         def on_sample(raw: bytes) -> None:
@@ -138,7 +147,7 @@ class RecorderNode(Node):
 
         return on_sample
 
-    def _latched_handler(self, topic: str):  # noqa: ANN202 - closure
+    def _latched_handler(self, topic: str) -> Callable[[bytes], None]:
         tally = self._tally[topic]
 
         def on_latched(raw: bytes) -> None:
@@ -147,6 +156,21 @@ class RecorderNode(Node):
             tally.last = 0
 
         return on_latched
+
+    def check_publishers(self) -> None:
+        """Once per topic: every publisher must offer reliable QoS (else samples may drop)."""
+        for topic, tally in self._tally.items():
+            if topic in self._qos_checked:
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            self._qos_checked.add(topic)
+            for info in infos:
+                if info.qos_profile.reliability != ReliabilityPolicy.RELIABLE:
+                    tally.faults += 1
+                    tally.first_fault = (f"publisher {info.node_name} offers "
+                                         f"{info.qos_profile.reliability.name} QoS")
 
     def status(self, final: bool = False) -> dict[str, object]:
         """Counts, last index and index faults per topic (the runner's progress source)."""
@@ -192,6 +216,7 @@ class RecorderNode(Node):
                     if written:
                         self._writer.flush()  # a completed chunk survives a SIGKILL
                         written = 0
+                    self.check_publishers()
                     self.publish_status()
             while spin_once(0.0):  # what is already queued still goes in
                 pass
