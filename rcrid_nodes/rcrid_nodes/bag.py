@@ -114,7 +114,7 @@ def _qos(depth: int, durability: str) -> dict[str, Any]:
 
 #: Named QoS profiles a topic can be recorded with (design.md: EXPERIMENT_QOS, LATCHED_QOS).
 QOS_PROFILES: dict[str, dict[str, Any]] = {
-    "experiment": _qos(5000, "volatile"),
+    "experiment": _qos(5000, "transient_local"),
     "latched": _qos(1, "transient_local"),
 }
 

@@ -58,6 +58,8 @@ NODE_MODULES: dict[str, str] = {
 #: Nodes in the lockstep loop; each exits 0 by itself after the last sample.
 LOCKSTEP_NODES: tuple[str, ...] = ("controller_node", "excitation_node", "plant_node")
 _SAMPLE_TOPICS = ("/stage/y", "/stage/u", "/excitation/r1", "/excitation/r2")
+#: Default ``min_subscribers`` of the publishing nodes (the rig's own subscribers).
+_MIN_SUBSCRIBERS = {"plant_node": 3, "controller_node": 2, "excitation_node": 2}
 
 class ExperimentError(RuntimeError):
     """The experiment could not be run; the message names the node and the cause."""
@@ -293,6 +295,7 @@ def run_experiment(
     start_timeout: float = 60.0,
     progress: Callable[[Progress], None] | None = None,
     log: IO[str] | None = None,
+    extra_subscribers: int = 0,
 ) -> ExperimentRun:
     """Run one experiment plan on the rig and record it to ``bag_dir``.
 
@@ -316,6 +319,10 @@ def run_experiment(
         Called about once a second with a :class:`Progress`.
     log : file, optional
         Where progress lines go (e.g. ``sys.stderr``); None for silence.
+    extra_subscribers : int
+        Subscribers of the sample topics besides the rig's own (e.g. a live
+        identification node): added to every node's ``min_subscribers`` so no sample is
+        published before they are matched.
 
     Returns
     -------
@@ -330,20 +337,25 @@ def run_experiment(
         raise ExperimentError(f"plan file not found: {plan_path}")
     if bag_dir.exists():
         raise ExperimentError(f"bag directory {bag_dir} already exists; choose another name")
-    check_params_file(params)
+    node_params = check_params_file(params)
     from rcrid_nodes.plan import load_plan
 
     total = load_plan(plan_path).total_samples  # fail here, not in a node, on a bad plan
     log_dir = bag_dir.parent / "logs" / bag_dir.name
     log_dir.mkdir(parents=True, exist_ok=True)
     env = ros_environment(domain_id)
-    node_stall = f"{2 * stall_timeout!r}"
+    node_stall = repr(2.0 * float(stall_timeout))
     overrides = {
         "recorder_node": [f"output_dir:={bag_dir.parent}", f"bag_name:={bag_dir.name}"],
         "controller_node": [f"stall_timeout:={node_stall}"],
         "excitation_node": [f"plan_file:={plan_path}", f"stall_timeout:={node_stall}"],
-        "plant_node": [f"stall_timeout:={node_stall}", f"start_timeout:={start_timeout!r}"],
+        "plant_node": [f"stall_timeout:={node_stall}", f"start_timeout:={float(start_timeout)!r}"],
     }
+    if extra_subscribers < 0:
+        raise ExperimentError(f"extra_subscribers must be >= 0, got {extra_subscribers}")
+    for name, base in _MIN_SUBSCRIBERS.items():
+        given = node_params.get(name, {}).get("ros__parameters", {}).get("min_subscribers", base)
+        overrides[name].append(f"min_subscribers:={int(given) + extra_subscribers}")
     procs: dict[str, NodeProcess] = {}
 
     def say(text: str) -> None:

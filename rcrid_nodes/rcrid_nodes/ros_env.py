@@ -7,7 +7,6 @@ path is checked here and the rig test checks the bound sockets with ``ss``.
 from __future__ import annotations
 
 import os
-from importlib import resources
 from pathlib import Path
 
 #: Discovery range that does not make Jazzy's rmw add its own unrestricted UDP transport.
@@ -16,7 +15,9 @@ DISCOVERY_RANGE = "SYSTEM_DEFAULT"
 
 def dds_profile_path() -> Path:
     """Path of the packaged loopback-only Fast DDS profile (raises if it is missing)."""
-    path = Path(str(resources.files("rcrid_nodes") / "resources" / "fastdds_localhost.xml"))
+    # next to this module, not through importlib.resources: under `python -m pytest` from
+    # the repository root the source folder rcrid_nodes/ shadows the installed package
+    path = Path(__file__).resolve().parent / "resources" / "fastdds_localhost.xml"
     if not path.is_file():
         raise FileNotFoundError(f"Fast DDS loopback profile missing: {path}")
     return path
