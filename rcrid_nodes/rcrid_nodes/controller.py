@@ -198,7 +198,7 @@ def _matrix_to_list(m: np.ndarray) -> list[list[float]]:
 def _matrix_from(obj: object, name: str, shape: tuple[int | None, int | None]) -> np.ndarray:
     try:
         m = np.array(obj, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ValueError(f"controller field {name!r} is not a numeric matrix: {exc}") from exc
     if m.size == 0:
         m = m.reshape(tuple(0 if s is None else s for s in shape))
@@ -278,7 +278,7 @@ def controller_from_dict(d: dict) -> control.StateSpace:
         )
     try:
         dt = float(d["dt"])
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise ValueError(f"controller dt is not a number: {d['dt']!r}") from exc
     if not np.isfinite(dt) or dt <= 0:
         raise ValueError(f"controller is not discrete-time: dt = {d['dt']!r}")

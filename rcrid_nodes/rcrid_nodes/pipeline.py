@@ -85,7 +85,7 @@ class PipelineConfig:
                 bad(key, f"must be in [{lo}, {hi}], got {v}")
         for key in ("confidence", "f_bounds_min", "f_bounds_max"):
             v = getattr(self, key)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not -math.inf < v < math.inf:
                 bad(key, f"must be a finite number, got {v!r}")
         if not 0.0 < self.confidence < 1.0:
             bad("confidence", f"must be in (0, 1), got {self.confidence}")
@@ -104,7 +104,7 @@ class PipelineConfig:
         if not isinstance(d, dict):
             raise PipelineError(f"pipeline config must be a mapping, got {type(d).__name__}")
         names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
+        unknown = sorted(set(d) - names, key=str)
         if unknown:
             raise PipelineError(f"pipeline config: unknown keys {unknown}; allowed: {sorted(names)}")
         return cls(**d)

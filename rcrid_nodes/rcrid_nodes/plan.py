@@ -68,7 +68,7 @@ def _as_float(value: Any, where: str, lo: float | None = None, hi: float | None 
         isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool),
         where, f"must be a number, got {value!r}",
     )
-    v = float(value)
+    v = math.inf if abs(value) > 1.7976931348623157e308 else float(value)  # huge int: not finite
     _require(math.isfinite(v), where, f"must be finite, got {v}")
     if lo is not None:
         _require(v >= lo, where, f"must be >= {lo}, got {v}")
@@ -79,7 +79,7 @@ def _as_float(value: Any, where: str, lo: float | None = None, hi: float | None 
 
 def _check_keys(d: Any, allowed: set[str], where: str) -> None:
     _require(isinstance(d, dict), where, f"must be a mapping, got {type(d).__name__}")
-    unknown = sorted(set(d) - allowed)
+    unknown = sorted(set(d) - allowed, key=str)
     _require(not unknown, where, f"unknown keys {unknown}; allowed: {sorted(allowed)}")
 
 

@@ -370,7 +370,7 @@ def weights_from_dict(d: Any) -> Weights:
     """
     if not isinstance(d, Mapping) or len(set(d) & {"loop_shaping", "explicit"}) != 1:
         raise WeightError("weights: need exactly one top-level key, 'loop_shaping' or 'explicit'")
-    unknown = sorted(set(d) - {"loop_shaping", "explicit", "description"})
+    unknown = sorted(set(d) - {"loop_shaping", "explicit", "description"}, key=str)
     if unknown:
         raise WeightError(f"weights: unknown top-level keys {unknown}")
     if "explicit" in d:
@@ -382,7 +382,7 @@ def weights_from_dict(d: Any) -> Weights:
     given = d["loop_shaping"] or {}
     if not isinstance(given, Mapping):
         raise WeightError("weights.loop_shaping: must be a mapping")
-    unknown = sorted(set(given) - set(DEFAULT_LOOP_SHAPING))
+    unknown = sorted(set(given) - set(DEFAULT_LOOP_SHAPING), key=str)
     if unknown:
         raise WeightError(f"weights.loop_shaping: unknown keys {unknown}; "
                           f"allowed {sorted(DEFAULT_LOOP_SHAPING)}")

@@ -1,0 +1,12 @@
+# rcrid identification pipeline options (rcrid_nodes.pipeline.PipelineConfig).
+# `rcrid analyze --config FILE`, or the identification node's `config` parameter.
+# Unknown keys are refused; every value is range-checked.
+order: 8                    # McMillan degree n of P^ (paper: 8 = 2 rigid-body modes + 2 resonances)
+rigid_body_poles: 4         # poles fixed at z = 1 (double integrator per axis)
+n_starts: 3                 # subspace initialisations of the fit
+lawson_iterations: 10       # reweighting steps of the fit towards the H-infinity criterion (10)
+confidence: 0.95            # confidence level of the FRF-noise accounting in gamma
+weights_file: null          # YAML weights (config/weights.yaml format); null = default 90 Hz loop shaping
+n_bound_frequencies: 2000   # log-spaced frequencies of the gain-bound grid
+f_bounds_min: 0.5           # [Hz]
+f_bounds_max: 1249.0        # [Hz]

@@ -1,0 +1,40 @@
+"""Pipeline configuration: the packaged file equals the defaults; bad values are named."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rcrid_nodes.pipeline import PipelineConfig, PipelineError
+
+CONFIG = Path(__file__).resolve().parents[1] / "rcrid_nodes" / "config" / "pipeline.yaml"
+
+
+def test_packaged_config_is_the_default():
+    assert PipelineConfig.from_yaml(CONFIG) == PipelineConfig()
+
+
+@pytest.mark.parametrize(
+    ("d", "match"),
+    [
+        ({"ordr": 8}, r"unknown keys \['ordr'\]"),
+        ({"order": 2}, "order: 2 is below rigid_body_poles = 4"),
+        ({"order": 8.0}, "order: must be an integer"),
+        ({"confidence": 1.5}, r"confidence: must be in \(0, 1\)"),
+        ({"f_bounds_max": 2000.0}, "f_bounds_min < f_bounds_max < 1250"),
+        ({"n_bound_frequencies": True}, "n_bound_frequencies: must be an integer"),
+    ],
+)
+def test_bad_config_is_named(d, match):
+    with pytest.raises(PipelineError, match=match):
+        PipelineConfig.from_dict(d)
+
+
+def test_config_file_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="pipeline config file not found"):
+        PipelineConfig.from_yaml(tmp_path / "none.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("order: [\n")
+    with pytest.raises(PipelineError, match="not valid YAML"):
+        PipelineConfig.from_yaml(bad)
