@@ -222,6 +222,17 @@ def _build_corrupt(d: Path, ctx: dict):
     return _analyze(bag, d / "out", "-q"), [bag], d / "out"
 
 
+def _build_metadata_mismatch(d: Path, ctx: dict):
+    bag = d / "bag"
+    shutil.copytree(ctx["good"], bag)
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())
+    for t in meta["rosbag2_bagfile_information"]["topics_with_message_count"]:
+        if t["topic_metadata"]["name"] == "/stage/y":
+            t["message_count"] = 7
+    (bag / "metadata.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
+    return _analyze(bag, d / "out", "-q"), [bag], d / "out"
+
+
 def _build_no_metadata(d: Path, ctx: dict):
     bag = d / "bag"
     shutil.copytree(ctx["good"], bag)
@@ -312,6 +323,9 @@ ROWS = [
     Row("no_metadata", _build_no_metadata, 0, "MissingMetadataWarning",
         [r"bag: no metadata\.yaml", r"reading good_0\.mcap directly", r"ros2 bag reindex .*bag -s mcap"],
         complete=True),
+    Row("metadata_mismatch", _build_metadata_mismatch, 1, "MetadataMismatchError",
+        [r"bag: metadata\.yaml disagrees with the MCAP data: /stage/y: metadata "
+         r"\('geometry_msgs/msg/PointStamped', 7\) vs mcap \('geometry_msgs/msg/PointStamped', 4500\)"]),
     Row("missing_sample_topic", _bag_row(omit=("/stage/u",)), 1, "MissingTopicError",
         [r"bag: topic /stage/u \(geometry_msgs/msg/Vector3Stamped\) missing; the bag has"]),
     Row("missing_plan_topic", _bag_row(omit=("/experiment/plan",)), 1, "MissingTopicError",

@@ -130,19 +130,20 @@ def _long_plan(tmp_path: Path) -> Path:
     return path
 
 
-@pytest.mark.parametrize(
-    ("node", "sig", "expect"),
-    [
-        ("controller_node", signal.SIGKILL, "controller_node exited with status -9"),
-        ("recorder_node", signal.SIGKILL, "recorder_node exited with status -9"),
-        ("controller_node", signal.SIGSTOP, "controller_node stalled: no heartbeat"),
-        ("plant_node", signal.SIGSTOP, "plant_node stalled: no heartbeat"),
-        ("excitation_node", signal.SIGTERM, "excitation_node exited with status 143"),
-        ("plant_node", signal.SIGINT, "plant_node exited with status 130"),
-    ],
-    ids=["kill-controller", "kill-recorder", "stall-controller", "stall-plant",
-         "term-excitation", "int-plant"],
-)
+NODES = ("plant_node", "controller_node", "excitation_node", "recorder_node")
+SIGNALS = {"int": signal.SIGINT, "term": signal.SIGTERM, "kill": signal.SIGKILL}
+FAULTS = [
+    # every node in turn gets SIGINT, SIGTERM and SIGKILL mid-experiment (issue 6 item 2)
+    *[(node, sig, f"{node} exited with status") for node in NODES for sig in SIGNALS.values()],
+    # a node that stops answering (SIGSTOP) is a stall, named within the stall timeout
+    ("controller_node", signal.SIGSTOP, "controller_node stalled: no heartbeat"),
+    ("plant_node", signal.SIGSTOP, "plant_node stalled: no heartbeat"),
+]
+FAULT_IDS = [f"{name}-{node.removesuffix('_node')}" for node in NODES for name in SIGNALS] + [
+    "stall-controller", "stall-plant"]
+
+
+@pytest.mark.parametrize(("node", "sig", "expect"), FAULTS, ids=FAULT_IDS)
 def test_runner_names_faulty_node(tmp_path: Path, ros_domain: int, node: str, sig: int,
                                   expect: str) -> None:
     hit: dict[str, int] = {}
@@ -160,7 +161,19 @@ def test_runner_names_faulty_node(tmp_path: Path, ros_domain: int, node: str, si
     assert run.samples_done < run.total_samples
     # every node process is gone afterwards
     assert all(code is not None for code in run.exit_codes.values()), run.exit_codes
-    if node == "recorder_node":
+    if node == "recorder_node" and sig != signal.SIGKILL:
+        # SIGINT / SIGTERM: the recorder finalises its bag itself; complete and consistent
+        # up to where it stopped (metadata counts equal the MCAP content, no index gap)
+        from rcrid_nodes.bag import bag_info
+
+        info = bag_info(run.bag_dir)
+        assert (run.bag_dir / "metadata.yaml").is_file() and info["complete"]
+        assert info["metadata_counts"] == {t: d["count"] for t, d in info["topics"].items()}
+        stamps = [struct.unpack_from("<iI", b, 4) for _, _, b in
+                  iter_raw_messages(run.bag_dir, topics=["/stage/y"], allow_truncated=True)]
+        k = np.array([(sec * 10**9 + ns) // TS_NS for sec, ns in stamps])
+        assert k.size > 0 and np.array_equal(k, np.arange(k.size))
+    elif node == "recorder_node":
         # SIGKILL: no summary, no metadata.yaml, but every completed chunk reads back
         with pytest.warns(UserWarning):
             ys = [m for m in iter_raw_messages(run.bag_dir / "fault_0.mcap",
