@@ -199,3 +199,13 @@ def test_validate_controller_errors() -> None:
         save_controller(good, "/tmp/cexp.txt")
     with pytest.raises(ValueError, match="does not exist"):
         load_controller("/nonexistent/cexp.json")
+
+
+def test_check_stabilizes_nominal_rejects_a_destabilizing_controller():
+    from rcrid_nodes.controller import check_stabilizes_nominal
+
+    check_stabilizes_nominal(cexp())  # Cexp stabilises the nominal rigid-body stage
+    with pytest.raises(ValueError, match=r"does not stabilise the nominal model .* spectral radius"):
+        check_stabilizes_nominal(-1.0 * cexp())
+    with pytest.raises(ValueError, match="does not stabilise"):
+        check_stabilizes_nominal(10.0 * cexp())  # too much gain: the delay destabilises

@@ -179,8 +179,6 @@ def test_weights_from_dict(doc) -> None:
         weights_from_dict(doc)
     except WeightError:
         pass
-    except (TypeError, ValueError) as exc:  # the known gap of WEIGHTS_KNOWN_BAD; others fail
-        pytest.xfail(f"weights_from_dict({doc!r}) raised {type(exc).__name__}: {exc}")
 
 
 def _explicit_with(axis0: dict) -> dict:
@@ -189,7 +187,7 @@ def _explicit_with(axis0: dict) -> dict:
     return doc
 
 
-#: Inputs the weights loader does not turn into a WeightError yet (found by this fuzz).
+#: Malformed inputs this fuzz found escaping as TypeError / bare ValueError (now WeightError).
 WEIGHTS_KNOWN_BAD = [
     {"loop_shaping": {"mass_kg": None}},  # list(None): TypeError
     {"loop_shaping": {"boost": None}},  # `key in None`: TypeError
@@ -200,18 +198,10 @@ WEIGHTS_KNOWN_BAD = [
 ]
 
 
-@pytest.mark.xfail(strict=True, raises=(TypeError, AssertionError),
-                   reason="weights_from_dict lets TypeError / bare ValueError escape on malformed "
-                          "values (see docs/errors.md, 'Known gaps'); remove when fixed")
 @pytest.mark.parametrize("doc", WEIGHTS_KNOWN_BAD)
 def test_weights_known_bad_inputs_give_weight_error(doc) -> None:
-    try:
+    with pytest.raises(WeightError, match="weights"):
         weights_from_dict(doc)
-    except WeightError:
-        return
-    except ValueError as exc:
-        raise AssertionError(f"bare {type(exc).__name__}: {exc}") from exc
-    raise AssertionError("accepted")
 
 
 CONTROLLER = controller_to_dict(cexp())

@@ -230,3 +230,14 @@ def test_launch_file_starts_the_same_four_nodes(repo_root: Path) -> None:
     for exe, pkg in nodes.items():
         setup = (repo_root / pkg / "setup.py").read_text()
         assert f"{exe} = " in setup, f"{exe} is not a console script of {pkg}"
+
+
+def test_controller_node_refuses_controller_that_does_not_stabilise(tmp_path: Path,
+                                                                    ros_env: dict[str, str]) -> None:
+    from rcrid_nodes.controller import cexp, save_controller
+
+    bad = tmp_path / "unstable.json"
+    save_controller(-1.0 * cexp(), bad, name="sign error")
+    res = _node("rcrid_nodes.nodes.controller_node", ros_env, f"controller_file:={bad}")
+    assert res.returncode == 2, res.stderr
+    assert "controller_file" in res.stderr and "does not stabilise the nominal model" in res.stderr

@@ -50,6 +50,23 @@ def _rigid_body_model(mass: float) -> control.StateSpace:
     return control.series(delay, gd)
 
 
+def check_stabilizes_nominal(sys: control.StateSpace, mass: float = 20.0) -> None:
+    """Raise ``ValueError`` if ``sys`` does not stabilise the nominal rigid-body stage.
+
+    The nominal model is the engineering one Cexp is designed on: per axis the ZOH of
+    ``1/(m s^2)`` with one sample of computational delay (no knowledge of the true plant).
+    A controller that cannot stabilise this model will not stabilise the stage.
+    """
+    rb = _rigid_body_model(mass)
+    P = control.append(rb, rb)
+    loop = control.feedback(control.series(sys, P), np.eye(2))
+    radius = float(np.max(np.abs(np.linalg.eigvals(np.asarray(loop.A))))) if loop.nstates else 0.0
+    if not radius < 1.0:
+        raise ValueError(
+            f"controller does not stabilise the nominal model (rigid body {mass:g} kg per axis "
+            f"with ZOH and one sample delay): closed-loop spectral radius {radius:.6g} >= 1")
+
+
 def cexp(mass: float = 20.0, bandwidth_hz: float = 40.0) -> control.StateSpace:
     """Experimental controller Cexp: decentralized PID + lead + low-pass, discrete.
 

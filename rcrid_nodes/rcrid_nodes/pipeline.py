@@ -121,7 +121,31 @@ class PipelineConfig:
             d = yaml.safe_load(p.read_text()) or {}
         except yaml.YAMLError as exc:
             raise PipelineError(f"pipeline config {p}: not valid YAML ({exc})") from exc
-        return cls.from_dict(d)
+        try:
+            return cls.from_dict(d)
+        except PipelineError as exc:
+            raise PipelineError(f"{p}: {exc}") from exc
+
+
+def _complete_experiments_only(record: Any) -> Any:
+    """The record with its plan cut to the experiments its samples cover completely.
+
+    A bag read with ``allow_truncated=True`` (a run stopped early, a recorder killed) holds
+    fewer samples than its plan; the experiments it does hold completely are still valid
+    periodic data. A record without any complete experiment is an error.
+    """
+    import dataclasses
+
+    n = int(np.asarray(record.k).size)
+    plan = record.plan
+    if n >= plan.total_samples:
+        return record
+    kept = tuple(e for e in plan.experiments if e.stop_sample <= n)
+    if not kept:
+        raise PipelineError(
+            f"identify: {record.source} holds {n} samples, not one complete experiment "
+            f"(the first ends at sample {plan.experiments[0].stop_sample})")
+    return dataclasses.replace(record, plan=dataclasses.replace(plan, experiments=kept))
 
 
 def _same_controller(a: Any, b: Any) -> bool:
@@ -182,7 +206,9 @@ def identify(
         timings[name] = time.perf_counter() - t0
         return time.perf_counter()
 
-    records = list(records)
+    left_out = [e.name for r in records for e in r.plan.experiments
+                if e.stop_sample > int(np.asarray(r.k).size)]
+    records = [_complete_experiments_only(r) for r in records]
     if not records:
         raise PipelineError("identify: no experiment records given")
     C = records[0].controller
@@ -290,6 +316,7 @@ def identify(
         "n_lines": int(fit.n_lines),
         "identification_experiments": list(frf_id.experiments),
         "validation_groups": [v.name for v in validation],
+        "experiments_left_out": left_out,
         "criterion": float(fit.criterion),
         "fit": {"iterations": int(fit.iterations), "starts": int(fit.starts),
                 "lawson_iterations": int(fit.lawson_iterations), "best_start": fit.best_start,

@@ -337,7 +337,8 @@ def plan_from_dict(d: dict[str, Any], default_name: str = "plan") -> Plan:
         _check_keys(amplitude, _AMPLITUDE_KEYS, f"{where}.amplitude")
         atype = amplitude.get("type", "flat")
         if atype == "flat":
-            _as_float(amplitude.get("rms"), f"{where}.amplitude.rms", lo=0.0)
+            rms = _as_float(amplitude.get("rms"), f"{where}.amplitude.rms", lo=0.0)
+            _require(rms > 0.0, f"{where}.amplitude.rms", "must be > 0 (an experiment must excite)")
         elif atype == "breakpoints":
             pts = amplitude.get("points")
             _require(isinstance(pts, list) and len(pts) >= 1, f"{where}.amplitude.points",
@@ -397,7 +398,10 @@ def load_plan(path: str | Path) -> Plan:
         raise PlanError(f"plan: {p}: not valid YAML ({exc})") from exc
     if not isinstance(d, dict):
         raise PlanError(f"plan: {p}: must be a mapping with an 'experiments' list")
-    return plan_from_dict(d, default_name=p.stem)
+    try:
+        return plan_from_dict(d, default_name=p.stem)
+    except PlanError as exc:
+        raise PlanError(f"{p}: {exc}") from exc
 
 
 def multisine_period(lines: np.ndarray, amplitudes: np.ndarray, phases: np.ndarray,

@@ -111,10 +111,14 @@ class Results:
         index = {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in self.arrays.items()}
         doc = {"format": FORMAT, "summary": _jsonable(self.summary), "arrays": index}
         paths = {"json": out / "results.json", "npz": out / "results.npz", "summary": out / "summary.txt"}
+        # results.json marks a complete folder: remove an old one first, write it last
+        paths["json"].unlink(missing_ok=True)
+        npz_tmp = out / "results.tmp.npz"
+        np.savez(npz_tmp, **self.arrays)
+        npz_tmp.replace(paths["npz"])
         tmp = out / "results.json.tmp"
         tmp.write_text(json.dumps(doc, indent=2, sort_keys=True))
-        np.savez(paths["npz"], **self.arrays)
-        tmp.replace(paths["json"])  # json last: a folder with results.json is complete
+        tmp.replace(paths["json"])
         paths["summary"].write_text(format_summary(self) + "\n")
         if plots:
             from rcrid_nodes import plots as _plots

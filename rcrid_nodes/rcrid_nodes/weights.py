@@ -368,6 +368,16 @@ def weights_from_dict(d: Any) -> Weights:
     WeightError
         Bad layout, bad numbers, or a weight that is not bistable (named).
     """
+    try:
+        return _weights_from_dict(d)
+    except WeightError:
+        raise
+    except (TypeError, KeyError, AttributeError, OverflowError, ValueError) as exc:
+        # malformed values deep in the mapping (null where a number or list belongs, ...)
+        raise WeightError(f"weights: malformed specification ({type(exc).__name__}: {exc})") from exc
+
+
+def _weights_from_dict(d: Any) -> Weights:
     if not isinstance(d, Mapping) or len(set(d) & {"loop_shaping", "explicit"}) != 1:
         raise WeightError("weights: need exactly one top-level key, 'loop_shaping' or 'explicit'")
     unknown = sorted(set(d) - {"loop_shaping", "explicit", "description"}, key=str)

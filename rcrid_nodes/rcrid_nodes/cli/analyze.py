@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, metavar="FILE",
                         help="pipeline configuration (YAML or JSON; default: built-in defaults)")
     parser.add_argument("--no-plots", action="store_true", help="write results.json/npz only")
+    parser.add_argument("--allow-truncated", action="store_true",
+                        help="analyse what a truncated / stopped bag holds (complete chunks; "
+                             "experiments not fully recorded are left out)")
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
 
 
@@ -98,7 +101,8 @@ def load_config(path: str | Path) -> Any:
 
 
 def analyze(bags: list[str], output: str | Path, config_path: str | None = None,
-            plots: bool = True, progress: Any = None) -> tuple[Any, dict[str, Path]]:
+            plots: bool = True, progress: Any = None,
+            allow_truncated: bool = False) -> tuple[Any, dict[str, Path]]:
     """Read ``bags``, identify, save to ``output``: the command without argument parsing.
 
     Parameters
@@ -113,6 +117,9 @@ def analyze(bags: list[str], output: str | Path, config_path: str | None = None,
         Write the PNG figures too.
     progress : callable, optional
         ``progress(stage, fraction)``, also called while reading the bags.
+    allow_truncated : bool
+        Use what a truncated or stopped bag holds (every complete chunk); experiments the
+        samples do not fully cover are left out by the pipeline.
 
     Returns
     -------
@@ -137,7 +144,7 @@ def analyze(bags: list[str], output: str | Path, config_path: str | None = None,
     for bag in bags:
         if progress:
             progress(f"reading {bag}", 0.0)
-        records.append(read_bag(bag))
+        records.append(read_bag(bag, allow_truncated=allow_truncated))
         if progress:
             progress(f"read {bag} ({records[-1].n_samples} samples)", 0.0)
     results = identify(records, config, progress=progress)
@@ -156,7 +163,8 @@ def run(args: argparse.Namespace) -> int:
     output = Path(args.output) if args.output else Path("results") / Path(args.bags[0]).resolve().name
     bar = None if args.quiet else ProgressBar(sys.stderr)
     try:
-        results, paths = analyze(args.bags, output, args.config, plots=not args.no_plots, progress=bar)
+        results, paths = analyze(args.bags, output, args.config, plots=not args.no_plots, progress=bar,
+                                 allow_truncated=args.allow_truncated)
     except (ValueError, OSError) as exc:  # BagError, PlanError, config and pipeline errors
         if bar:
             bar.close()

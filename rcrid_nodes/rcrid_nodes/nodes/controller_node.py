@@ -22,6 +22,7 @@ from rcrid_nodes.cdr import decode_string, decode_xy_stamped, encode_string, enc
 from rcrid_nodes.controller import (
     DiscreteController,
     cexp,
+    check_stabilizes_nominal,
     controller_to_json,
     load_controller,
     validate_controller,
@@ -67,6 +68,7 @@ class ControllerNode(Node):
         try:
             sys_c = load_controller(path) if path else cexp()
             validate_controller(sys_c)
+            check_stabilizes_nominal(sys_c)
         except (ValueError, OSError) as exc:
             raise ConfigError(f"controller_node: parameter 'controller_file' = {path!r}: "
                               f"{exc}") from exc
