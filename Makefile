@@ -17,6 +17,10 @@ venv: $(STAMP)
 
 $(STAMP): requirements.txt rcrid_nodes/setup.py sim_plant/setup.py
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@# pip >= 21.3 installs setup.py packages editable through PEP 660 (console scripts in
+	@# .venv/bin); the venv's bundled pip would run `setup.py develop`, which follows
+	@# setup.cfg's ament layout and puts them in .venv/lib/<pkg> instead.
+	$(PY) -m pip install --quiet --disable-pip-version-check pip==26.3
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation \
 	    -e ./sim_plant -e ./rcrid_nodes
@@ -36,7 +40,7 @@ lint: $(STAMP)
 	$(PY) -m ruff check rcrid_nodes sim_plant tests bench examples
 
 colcon: $(STAMP)
-	cd ros_ws && ../$(VENV)/bin/colcon build --symlink-install
+	cd ros_ws && ../$(VENV)/bin/colcon build
 
 clean:
 	rm -rf ros_ws/build ros_ws/install ros_ws/log .pytest_cache results

@@ -25,13 +25,10 @@ SAMPLE_FIELDS = {"/stage/y": "y", "/stage/u": "u", "/excitation/r1": "r1", "/exc
 
 def write_default_bag(bag_dir: Path) -> float:
     """Write the default plan's bag from the offline closed loop; return the seconds taken."""
-    from rcrid_nodes.bag import BagWriter
-    from rcrid_nodes.cdr import encode_clock, encode_string, encode_xy_stamped
-    from rcrid_nodes.controller import cexp, controller_to_json
+    from rcrid_nodes.bag import ExperimentRecord, write_record
+    from rcrid_nodes.controller import cexp
     from rcrid_nodes.experiment import config_path
-    from rcrid_nodes.lti import TS_NS
     from rcrid_nodes.plan import load_plan, plan_signal
-    from rcrid_nodes.qos import RECORDED_TOPICS
     from sim_plant.model import NoiseConfig, simulate_closed_loop
 
     t0 = time.perf_counter()
@@ -39,16 +36,9 @@ def write_default_bag(bag_dir: Path) -> float:
     controller = cexp()
     r = plan_signal(plan)
     sim = simulate_closed_loop(controller, r, plan.conditions, NoiseConfig())
-    signals = {"/stage/y": sim["y"], "/stage/u": sim["u"], "/excitation/r1": r[:, 2:],
-               "/excitation/r2": r[:, :2]}
-    with BagWriter(bag_dir, dict(RECORDED_TOPICS)) as w:
-        w.write("/experiment/plan", 0, encode_string(plan.to_json()))
-        w.write("/controller/cexp", 0, encode_string(controller_to_json(controller)))
-        for k in range(plan.total_samples):
-            t = k * TS_NS
-            w.write("/clock", t, encode_clock(k))
-            for topic, v in signals.items():
-                w.write(topic, t, encode_xy_stamped(k, float(v[k, 0]), float(v[k, 1])))
+    write_record(bag_dir, ExperimentRecord(plan=plan, controller=controller, k=np.arange(r.shape[0]),
+                                           y=sim["y"], u=sim["u"], r1=r[:, 2:], r2=r[:, :2],
+                                           source="bench"))
     return time.perf_counter() - t0
 
 

@@ -50,3 +50,23 @@ def ros_env(ros_domain: int) -> dict[str, str]:
 def repo_root() -> Path:
     """Root of the repository checkout."""
     return REPO
+
+
+def simulated_record(plan, noise=None, controller=None, source: str = "simulated"):
+    """ExperimentRecord of ``plan`` from the offline closed loop of the true plant.
+
+    ``sim_plant.model.simulate_closed_loop`` with Cexp (or ``controller``) and the plan's
+    excitation and operating-condition schedule: the data the rig would record.
+    """
+    import numpy as np
+
+    from rcrid_nodes.bag import ExperimentRecord
+    from rcrid_nodes.controller import cexp
+    from rcrid_nodes.plan import plan_signal
+    from sim_plant.model import NoiseConfig, simulate_closed_loop
+
+    C = cexp() if controller is None else controller
+    r = plan_signal(plan)
+    sim = simulate_closed_loop(C, r, plan.conditions, NoiseConfig() if noise is None else noise)
+    return ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
+                            u=sim["u"], r1=r[:, 2:], r2=r[:, :2], source=source)

@@ -20,13 +20,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import simulated_record
 
-from rcrid_nodes.bag import BagWriter, read_bag
-from rcrid_nodes.cdr import encode_clock, encode_string, encode_xy_stamped
-from rcrid_nodes.controller import cexp, controller_to_json
-from rcrid_nodes.lti import TS_NS
-from rcrid_nodes.plan import load_plan, plan_signal
-from rcrid_nodes.qos import RECORDED_TOPICS
+from rcrid_nodes.bag import read_bag, write_record
+from rcrid_nodes.plan import load_plan
 from rcrid_nodes.result_msgs import ARRAY_TOPICS, MODEL_TOPICS, SCALAR_TOPICS
 
 VENV_BIN = Path(sys.executable).parent
@@ -93,23 +90,7 @@ def write_reference_bag(bag_dir: Path, plan_path: Path, drop: tuple[str, int] | 
 
     ``drop = (topic, k)`` leaves sample ``k`` of ``topic`` out (a lost message).
     """
-    from sim_plant.model import NoiseConfig, simulate_closed_loop
-
-    plan = load_plan(plan_path)
-    controller = cexp()
-    r = plan_signal(plan)
-    sim = simulate_closed_loop(controller, r, plan.conditions, NoiseConfig())
-    signals = {"/stage/y": sim["y"], "/stage/u": sim["u"], "/excitation/r1": r[:, 2:],
-               "/excitation/r2": r[:, :2]}
-    with BagWriter(bag_dir, dict(RECORDED_TOPICS)) as w:
-        w.write("/experiment/plan", 0, encode_string(plan.to_json()))
-        w.write("/controller/cexp", 0, encode_string(controller_to_json(controller)))
-        for k in range(plan.total_samples):
-            t = k * TS_NS
-            w.write("/clock", t, encode_clock(k))
-            for topic, values in signals.items():
-                if drop != (topic, k):
-                    w.write(topic, t, encode_xy_stamped(k, float(values[k, 0]), float(values[k, 1])))
+    write_record(bag_dir, simulated_record(load_plan(plan_path)), skip={drop} if drop else ())
 
 
 @pytest.fixture(scope="module")

@@ -22,12 +22,10 @@ from pathlib import Path
 
 import pytest
 import yaml
+from conftest import simulated_record
 
-from rcrid_nodes.bag import EXPERIMENT_TOPICS, BagWriter
-from rcrid_nodes.cdr import encode_clock, encode_string, encode_xy_stamped
-from rcrid_nodes.controller import cexp, controller_to_json
-from rcrid_nodes.lti import TS_NS
-from rcrid_nodes.plan import plan_from_dict, plan_signal
+from rcrid_nodes.bag import write_record
+from rcrid_nodes.plan import plan_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
 RCRID = str(Path(sys.executable).parent / "rcrid")
@@ -128,22 +126,7 @@ def stray_writes(before: dict, after: dict) -> list[str]:
 
 
 def write_bag(bag_dir: Path) -> Path:
-    from sim_plant.model import NoiseConfig, simulate_closed_loop
-
-    plan = plan_from_dict(PLAN)
-    C = cexp()
-    r = plan_signal(plan)
-    sim = simulate_closed_loop(C, r, plan.conditions, NoiseConfig())
-    signals = {"/stage/y": sim["y"], "/stage/u": sim["u"], "/excitation/r1": r[:, 2:],
-               "/excitation/r2": r[:, :2]}
-    with BagWriter(bag_dir, EXPERIMENT_TOPICS) as w:
-        w.write("/experiment/plan", 0, encode_string(plan.to_json()))
-        w.write("/controller/cexp", 0, encode_string(controller_to_json(C)))
-        for k in range(plan.total_samples):
-            w.write("/clock", k * TS_NS, encode_clock(k))
-            for topic, v in signals.items():
-                w.write(topic, k * TS_NS, encode_xy_stamped(k, float(v[k, 0]), float(v[k, 1])))
-    return bag_dir
+    return write_record(bag_dir, simulated_record(plan_from_dict(PLAN)))
 
 
 def snapshot(roots: dict[str, Path]) -> dict[str, tuple[int, int]]:

@@ -24,7 +24,7 @@ import os
 import struct
 import warnings
 import zlib
-from collections.abc import Iterator
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -63,6 +63,7 @@ __all__ = [
     "bag_info",
     "iter_raw_messages",
     "read_bag",
+    "write_record",
 ]
 
 POINT_STAMPED = "geometry_msgs/msg/PointStamped"
@@ -457,6 +458,49 @@ class ExperimentRecord:
     def n_samples(self) -> int:
         """Number of samples ``N``."""
         return int(self.k.size)
+
+
+def write_record(bag_dir: str | os.PathLike[str], record: ExperimentRecord,
+                 skip: Collection[tuple[str, int]] = (), **writer_options: Any) -> Path:
+    """Write an experiment record as the rig's recorder would: one bag, every topic.
+
+    Plan and controller on their latched topics at log time 0, then per sample ``k`` the
+    clock and the four sample topics stamped and logged at ``k * Ts``. Used to turn data
+    simulated offline (or converted from elsewhere) into a bag ``read_bag`` reads back
+    exactly.
+
+    Parameters
+    ----------
+    bag_dir : path
+        Bag directory to create (must not exist).
+    record : ExperimentRecord
+        Plan, controller and signals.
+    skip : collection of (topic, k)
+        Sample messages to leave out (to reproduce a lost message in tests and drills).
+    **writer_options
+        Passed to :class:`BagWriter` (``chunk_size``, ``compression``).
+
+    Returns
+    -------
+    Path
+        The bag directory.
+    """
+    from rcrid_nodes.cdr import encode_clock, encode_string, encode_xy_stamped
+    from rcrid_nodes.controller import controller_to_json
+    from rcrid_nodes.lti import TS_NS
+
+    signals = [(topic, np.asarray(getattr(record, field), dtype=float))
+               for topic, (_type, field) in SAMPLE_TOPICS.items()]
+    with BagWriter(bag_dir, EXPERIMENT_TOPICS, **writer_options) as w:
+        w.write(PLAN_TOPIC, 0, encode_string(record.plan.to_json()))
+        w.write(CONTROLLER_TOPIC, 0, encode_string(controller_to_json(record.controller)))
+        for i, k in enumerate(np.asarray(record.k, dtype=np.int64).tolist()):
+            t = k * TS_NS
+            w.write("/clock", t, encode_clock(k))
+            for topic, values in signals:
+                if (topic, k) not in skip:
+                    w.write(topic, t, encode_xy_stamped(k, float(values[i, 0]), float(values[i, 1])))
+    return Path(bag_dir)
 
 
 _MAGIC = b"\x89MCAP0\r\n"

@@ -46,6 +46,7 @@ import numpy as np
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
 
 from rcrid_nodes.errors import RcridError
+from rcrid_nodes.results import from_jsonable, to_jsonable
 
 NAMESPACE = "/rcrid"
 TOPIC_STATUS = f"{NAMESPACE}/status"
@@ -311,30 +312,8 @@ def results_to_messages(results: Any) -> dict[str, Any]:
     doc = dict(summary)
     doc["complete"] = True
     doc["result_topics"] = list(RESULT_TOPICS)
-    out[TOPIC_SUMMARY] = String(data=json.dumps(_plain(doc), sort_keys=True))
+    out[TOPIC_SUMMARY] = String(data=json.dumps(to_jsonable(doc), sort_keys=True))
     return out
-
-
-def _plain(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return str(value)  # "inf", "-inf", "nan": strict JSON, as in results.json
-    return value
-
-
-def _unplain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _unplain(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_unplain(v) for v in value]
-    if value in ("inf", "-inf", "nan"):
-        return float(value)
-    return value
 
 
 def messages_to_results(messages: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -361,7 +340,7 @@ def messages_to_results(messages: Mapping[str, Any]) -> tuple[dict[str, Any], di
     missing = [t for t in RESULT_TOPICS if t not in messages]
     if missing:
         raise ResultMessageError(f"result topics not received: {missing}")
-    summary = _unplain(json.loads(messages[TOPIC_SUMMARY].data))
+    summary = from_jsonable(json.loads(messages[TOPIC_SUMMARY].data))
     if summary.get("complete") is not True:
         raise ResultMessageError(f"{TOPIC_SUMMARY}: results are not marked complete")
     for topic, key in SCALAR_TOPICS.items():

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,31 +37,27 @@ MODEL_NAMES: dict[str, str] = {
 }
 
 
-def _jsonable(value: Any) -> Any:
-    """Convert numpy scalars / inf / nan to JSON-safe values (inf and nan as strings)."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
+def to_jsonable(value: Any) -> Any:
+    """Strict-JSON form of a summary: numpy scalars and arrays to Python, inf/nan as strings."""
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (np.floating, float)):
-        v = float(value)
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return v
+        return [to_jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
+        return to_jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)  # "inf", "-inf", "nan"
     return value
 
 
-def _from_json(value: Any) -> Any:
+def from_jsonable(value: Any) -> Any:
+    """Inverse of :func:`to_jsonable` (``"inf"``, ``"-inf"``, ``"nan"`` back to floats)."""
     if isinstance(value, dict):
-        return {k: _from_json(v) for k, v in value.items()}
+        return {k: from_jsonable(v) for k, v in value.items()}
     if isinstance(value, list):
-        return [_from_json(v) for v in value]
+        return [from_jsonable(v) for v in value]
     if value in ("inf", "-inf", "nan"):
         return float(value)
     return value
@@ -109,7 +106,7 @@ class Results:
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         index = {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in self.arrays.items()}
-        doc = {"format": FORMAT, "summary": _jsonable(self.summary), "arrays": index}
+        doc = {"format": FORMAT, "summary": to_jsonable(self.summary), "arrays": index}
         paths = {"json": out / "results.json", "npz": out / "results.npz", "summary": out / "summary.txt"}
         # results.json marks a complete folder: remove an old one first, write it last
         paths["json"].unlink(missing_ok=True)
@@ -141,7 +138,7 @@ class Results:
         missing = sorted(set(doc["arrays"]) - set(arrays))
         if missing:
             raise ValueError(f"{d / 'results.npz'}: arrays listed in results.json are missing: {missing}")
-        return cls(summary=_from_json(doc["summary"]), arrays=arrays)
+        return cls(summary=from_jsonable(doc["summary"]), arrays=arrays)
 
 
 def _fmt(x: Any) -> str:
