@@ -102,15 +102,13 @@ def main() -> None:
         print(f"{name:<18} {g.gamma:8.4f} {g.gamma_unfalsified:9.4f} {p.j_nominal.value:9.4f} "
               f"{p.j_worst_case.value:9.4f} {p.bound:9.4f} {100 * g.gamma / p.j_nominal.value:7.2f}%")
     print("(paper: gamma / J = 2.3 %, J = 89.9, J_WC = 92.0)")
-    others = [(name, p) for name, g, p, _ in rows[1:] if p is not None]
-    for name, p in others:
-        ratio = p.j_worst_case.value / p_cr.j_worst_case.value
-        print(f"check: control-relevant set has the smaller J_WC than {name}: "
-              f"{p_cr.j_worst_case.value:.4f} < {p.j_worst_case.value:.4f} -> "
-              f"{p_cr.j_worst_case.value < p.j_worst_case.value} (ratio {ratio:.3f})")
-    if not others:
-        print("check: control-relevant set has the smaller J_WC: not decidable, Cexp "
-              "stabilizes no least-squares model")
+    # Issue 4's check is against the plain least-squares model of issue 3. A model Cexp
+    # does not stabilise has J(P^, Cexp) = inf (unstable closed loop), hence J_WC = inf.
+    j_cr = p_cr.j_worst_case.value
+    for name, _g, p, why in rows[1:]:
+        j = p.j_worst_case.value if p is not None else float("inf")
+        note = "" if p is not None else f"  [{name}: J = J_WC = inf, {why.split(':')[0]}]"
+        print(f"check: control-relevant J_WC {j_cr:.4f} < {name} J_WC {j:.4f} -> {j_cr < j}{note}")
     print(f"grid: {p_cr.j_worst_case.grid}")
 
     # width of the control-relevant set in four bands
