@@ -174,13 +174,16 @@ class Heartbeat:
             print(f"{STATUS_MARK} {line}", flush=True)
 
 
-def wait_acked(pubs: Sequence[Any], timeout_s: float, beat: Callable[[], None]) -> str | None:
+def wait_acked(pubs: Sequence[Any], timeout_s: float, beat: Callable[[], None], who: str) -> None:
     """Wait until every publisher's messages are acknowledged, beating meanwhile.
 
-    Returns
-    -------
-    str or None
-        Name of the first topic not acknowledged within ``timeout_s``; None if all were.
+    A node calls this before it exits, so that the last samples of a run are not lost
+    with its writer history.
+
+    Raises
+    ------
+    RigError
+        Naming ``who`` and the first topic not acknowledged within ``timeout_s``.
     """
     from rclpy.duration import Duration
 
@@ -189,8 +192,7 @@ def wait_acked(pubs: Sequence[Any], timeout_s: float, beat: Callable[[], None]) 
         while not pub.wait_for_all_acked(Duration(seconds=0.2)):
             beat()
             if time.monotonic() > deadline:
-                return pub.topic_name
-    return None
+                raise RigError(f"{who}: {pub.topic_name} not acknowledged within {timeout_s} s")
 
 
 @dataclass(frozen=True)

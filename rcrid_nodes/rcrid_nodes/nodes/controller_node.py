@@ -164,11 +164,8 @@ class ControllerNode(Node):
             if now - t_idle > self._stall_timeout:
                 raise RigError(f"controller_node: stall: waiting {self._stall_timeout} s for "
                                f"sample {self._k} on {self._waiting_for()}")
-        late = wait_acked((self._u_pub, self._cexp_pub), self._stall_timeout,
-                          lambda: beat(self._total, "ack"))
-        if late:
-            raise RigError(f"controller_node: {late} not acknowledged within "
-                           f"{self._stall_timeout} s")
+        wait_acked((self._u_pub, self._cexp_pub), self._stall_timeout,
+                   lambda: beat(self._total, "ack"), "controller_node")
         self.get_logger().info(f"done: {self._total} samples")
         return True
 
