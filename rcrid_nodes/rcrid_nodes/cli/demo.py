@@ -124,8 +124,12 @@ def run(args: argparse.Namespace) -> int:
         from rcrid_nodes.pipeline import identify
 
         print("rcrid demo: re-running the pipeline offline on the bag ...", file=sys.stderr, flush=True)
+        from rcrid_nodes.cli.analyze import ProgressBar
+
         record = read_bag(bag_dir)
-        offline = identify([record], _config_of(live))
+        bar = ProgressBar(sys.stderr)
+        offline = identify([record], _config_of(live), progress=bar)
+        bar.close()
         diffs = _compare(live, offline)
         offline_note = "identical to the live result" if not diffs else "DIFFERS: " + "; ".join(diffs[:5])
     print()

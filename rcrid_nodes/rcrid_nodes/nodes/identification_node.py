@@ -137,8 +137,9 @@ class IdentificationNode(Node):
             self.outcome = (None, f"pipeline failed: {type(exc).__name__}: {exc}")
 
     def on_progress(self, stage: str, fraction: float) -> None:
-        """Pipeline progress callback (worker thread): only stores, the loop publishes."""
+        """Pipeline progress callback (worker thread): stored for the status, and logged."""
         self.stage = (str(stage), float(fraction))
+        self.get_logger().info(f"identifying: {100 * fraction:3.0f} % {stage}")
 
     def finish_identification(self) -> None:
         """Convert, write and publish the results, all or nothing."""
