@@ -13,6 +13,10 @@
     <transport_descriptor>
       <transport_id>rcrid_shm</transport_id>
       <type>SHM</type>
+      <!-- room for the rig's bursts (excitation lead, recorder batches) without drops
+           that would wait for a reliable repair -->
+      <segment_size>4194304</segment_size>
+      <port_queue_capacity>4096</port_queue_capacity>
     </transport_descriptor>
     <transport_descriptor>
       <transport_id>rcrid_udp_loopback</transport_id>
@@ -23,6 +27,17 @@
       </interfaceWhiteList>
     </transport_descriptor>
   </transport_descriptors>
+
+  <!-- Reliable writers announce their state every 100 ms (Fast DDS default: 3 s), so a
+       sample lost in transport is repaired well inside the rig's stall timeouts. -->
+  <data_writer profile_name="rcrid_default_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>
+        <sec>0</sec>
+        <nanosec>100000000</nanosec>
+      </heartbeatPeriod>
+    </times>
+  </data_writer>
 
   <participant profile_name="rcrid_localhost_participant" is_default_profile="true">
     <rtps>
