@@ -609,6 +609,13 @@ def _dense_performance(P_hat: control.StateSpace, C: control.StateSpace, weights
                        f_lines: np.ndarray) -> tuple[float, int]:
     """``J(P^, C) = || W T(P^, C) V ||_inf`` (1) on a log grid plus the lines."""
     f = np.unique(np.concatenate([np.geomspace(0.1, 0.5 / TS * 0.999, 4000), f_lines]))
+    T, W, V = _closed_loop_and_weights(P_hat, C, weights, f)
+    return float(np.linalg.norm(W @ T @ V, ord=2, axis=(1, 2)).max()), int(f.size)
+
+
+def _closed_loop_and_weights(P_hat: control.StateSpace, C: control.StateSpace, weights: Weights,
+                             f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``T(P^, C)`` (2), ``W = diag(Wy, Wu)`` and ``V = diag(V2, V1)`` at ``f``, each (nf, 4, 4)."""
     P = freqresp(P_hat, f)
     Cf = freqresp(C, f)
     S = np.linalg.inv(np.eye(2) + Cf @ P)
@@ -618,7 +625,7 @@ def _dense_performance(P_hat: control.StateSpace, C: control.StateSpace, weights
     V = np.zeros((f.size, 4, 4), dtype=complex)
     W[:, :2, :2], W[:, 2:, 2:] = freqresp(weights.Wy, f), freqresp(weights.Wu, f)
     V[:, :2, :2], V[:, 2:, 2:] = freqresp(weights.V2, f), freqresp(weights.V1, f)
-    return float(np.linalg.norm(W @ T @ V, ord=2, axis=(1, 2)).max()), int(f.size)
+    return T, W, V
 
 
 def fit_control_relevant(
@@ -877,13 +884,5 @@ def control_relevant_criterion(P_hat: control.StateSpace, T: np.ndarray, f: np.n
     float
         The criterion value.
     """
-    P = freqresp(P_hat, f)
-    Cf = freqresp(C, f)
-    S = np.linalg.inv(np.eye(2) + Cf @ P)
-    CI = np.concatenate([Cf, np.broadcast_to(np.eye(2), (f.size, 2, 2))], axis=2)
-    That = np.concatenate([P @ S, S], axis=1) @ CI
-    W = np.zeros((f.size, 4, 4), dtype=complex)
-    V = np.zeros((f.size, 4, 4), dtype=complex)
-    W[:, :2, :2], W[:, 2:, 2:] = freqresp(weights.Wy, f), freqresp(weights.Wu, f)
-    V[:, :2, :2], V[:, 2:, 2:] = freqresp(weights.V2, f), freqresp(weights.V1, f)
+    That, W, V = _closed_loop_and_weights(P_hat, C, weights, f)
     return float(np.linalg.norm(W @ (T - That) @ V, ord=2, axis=(1, 2)).max())
