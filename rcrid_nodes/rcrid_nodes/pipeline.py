@@ -127,8 +127,10 @@ class PipelineConfig:
             raise PipelineError(f"{p}: {exc}") from exc
 
 
-def _complete_experiments_only(record: Any) -> Any:
+def _complete_experiments_only(record: Any) -> tuple[Any, list[str]]:
     """The record with its plan cut to the experiments its samples cover completely.
+
+    Returns the record and the names of the experiments left out.
 
     A bag read with ``allow_truncated=True`` (a run stopped early, a recorder killed) holds
     fewer samples than its plan; the experiments it does hold completely are still valid
@@ -139,13 +141,14 @@ def _complete_experiments_only(record: Any) -> Any:
     n = int(np.asarray(record.k).size)
     plan = record.plan
     if n >= plan.total_samples:
-        return record
+        return record, []
     kept = tuple(e for e in plan.experiments if e.stop_sample <= n)
     if not kept:
         raise PipelineError(
             f"identify: {record.source} holds {n} samples, not one complete experiment "
             f"(the first ends at sample {plan.experiments[0].stop_sample})")
-    return dataclasses.replace(record, plan=dataclasses.replace(plan, experiments=kept))
+    left_out = [e.name for e in plan.experiments if e.stop_sample > n]
+    return dataclasses.replace(record, plan=dataclasses.replace(plan, experiments=kept)), left_out
 
 
 def _same_controller(a: Any, b: Any) -> bool:
@@ -206,9 +209,9 @@ def identify(
         timings[name] = time.perf_counter() - t0
         return time.perf_counter()
 
-    left_out = [e.name for r in records for e in r.plan.experiments
-                if e.stop_sample > int(np.asarray(r.k).size)]
-    records = [_complete_experiments_only(r) for r in records]
+    trimmed = [_complete_experiments_only(r) for r in records]
+    records = [r for r, _ in trimmed]
+    left_out = [name for _, names in trimmed for name in names]
     if not records:
         raise PipelineError("identify: no experiment records given")
     C = records[0].controller
