@@ -11,6 +11,7 @@ import pytest
 import scipy.optimize
 
 from rcrid_nodes.controller import (
+    ControllerError,
     DiscreteController,
     cexp,
     controller_from_dict,
@@ -21,7 +22,9 @@ from rcrid_nodes.controller import (
     save_controller,
     validate_controller,
 )
-from rcrid_nodes.lti import TS, freqresp
+from rcrid_nodes.errors import DimensionMismatchError, SampleTimeMismatchError
+from rcrid_nodes.lti import DEFAULT_SAMPLE_TIME as TS
+from rcrid_nodes.lti import freqresp
 from sim_plant.model import CONDITIONS, true_plant, true_plant_frf
 
 MS_LIMIT = 2.5  # modulus margin a motion engineer accepts (issue 2, item 3)
@@ -174,9 +177,14 @@ def test_validate_controller_errors() -> None:
     good = cexp()
     with pytest.raises(ValueError, match="not discrete-time"):
         validate_controller(control.ss(good.A, good.B, good.C, good.D))
-    with pytest.raises(ValueError, match="must equal TS"):
-        validate_controller(control.ss(good.A, good.B, good.C, good.D, 1e-3))
-    with pytest.raises(ValueError, match="must be 2x2"):
+    with pytest.raises(ControllerError, match=r"controller dt: must be in \[2.5e-05, 0.1\] s"):
+        validate_controller(control.ss(good.A, good.B, good.C, good.D, 1.0))
+    with pytest.raises(SampleTimeMismatchError, match=r"the controller has 0.001 s \(1000 Hz\), "
+                       r"the plan has 0.0004 s \(2500 Hz\)"):
+        validate_controller(control.ss(good.A, good.B, good.C, good.D, 1e-3), sample_time=TS)
+    with pytest.raises(DimensionMismatchError, match="controller is 2x2 but the plan has 3 axes"):
+        validate_controller(good, n_axes=3)
+    with pytest.raises(ControllerError, match="must be square n x n"):
         validate_controller(control.ss(good.A, good.B[:, :1], good.C, good.D[:, :1], TS))
     bad = np.array(good.A)
     bad[0, 0] = np.nan
@@ -209,3 +217,44 @@ def test_check_stabilizes_nominal_rejects_a_destabilizing_controller():
         check_stabilizes_nominal(-1.0 * cexp())
     with pytest.raises(ValueError, match="does not stabilise"):
         check_stabilizes_nominal(10.0 * cexp())  # too much gain: the delay destabilises
+
+
+@pytest.mark.parametrize(("n_axes", "dt", "bandwidth"), [(1, 1e-3, 20.0), (3, 1e-4, 40.0),
+                                                         (2, 2e-4, 60.0)])
+def test_cexp_any_axes_and_rate(n_axes: int, dt: float, bandwidth: float) -> None:
+    """cexp(n_axes, sample_time): the same per-axis design, block diagonal, crossover exact.
+
+    Truth written out by hand: the ZOH of 1/(m s^2) at dt is ``dt^2 (z + 1) / (2 m (z - 1)^2)``,
+    times one sample of delay ``1 / z``; |C P_nom| must be 1 at the bandwidth.
+    """
+    mass = 20.0
+    C = cexp(mass, bandwidth, n_axes=n_axes, sample_time=dt)
+    assert (C.ninputs, C.noutputs, C.nstates, float(C.dt)) == (n_axes, n_axes, 4 * n_axes, dt)
+    f = np.array([0.3 * bandwidth, bandwidth, 3.0 * bandwidth])
+    G = freqresp(C, f)
+    off = G * (1 - np.eye(n_axes))
+    assert np.max(np.abs(off)) == 0.0  # decentralised
+    for i in range(1, n_axes):  # the same block per axis (batched solves round differently)
+        np.testing.assert_allclose(G[:, i, i], G[:, 0, 0], rtol=1e-14)
+        for m in ("A", "B", "C", "D"):
+            M = np.asarray(getattr(C, m))
+            r, c = M.shape[0] // n_axes, M.shape[1] // n_axes
+            np.testing.assert_array_equal(M[i * r:(i + 1) * r, i * c:(i + 1) * c], M[:r, :c])
+    z = np.exp(2j * np.pi * bandwidth * dt)
+    p_nom = dt**2 * (z + 1) / (2 * mass * (z - 1) ** 2) / z
+    assert abs(abs(G[1, 0, 0] * p_nom) - 1.0) < 1e-10
+    validate_controller(C, n_axes=n_axes, sample_time=dt)
+    back = controller_from_json(controller_to_json(C))
+    np.testing.assert_array_equal(back.A, C.A)
+    assert float(back.dt) == dt
+
+
+def test_cexp_refuses_bad_axes_and_rates() -> None:
+    with pytest.raises(ControllerError, match=r"n_axes must be an integer in \[1, 8\], got 0"):
+        cexp(n_axes=0)
+    with pytest.raises(ControllerError, match=r"sample_time: must be in \[2.5e-05, 0.1\] s"):
+        cexp(sample_time=1e-6)
+    with pytest.raises(ControllerError, match=r"bandwidth_hz must be in \(0, 50.0\] Hz"):
+        cexp(bandwidth_hz=60.0, sample_time=1e-3)
+    with pytest.raises(SampleTimeMismatchError, match="the controller has 0.0004 s"):
+        controller_from_dict(controller_to_dict(cexp()), sample_time=1e-3)

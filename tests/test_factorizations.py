@@ -16,7 +16,8 @@ from rcrid_nodes.factorizations import (
     inner_rcf,
     weighted_normalized_rcf,
 )
-from rcrid_nodes.lti import TS, freqresp
+from rcrid_nodes.lti import DEFAULT_SAMPLE_TIME as TS
+from rcrid_nodes.lti import freqresp
 from rcrid_nodes.weights import default_weights
 from sim_plant.model import true_plant
 

@@ -107,7 +107,14 @@ def test_json_round_trip_is_exact():
     ("change", "match"),
     [
         ({"bogus": 1}, r"unknown keys \['bogus'\]"),
-        ({"sample_time": 0.001}, "sample_time: must be 0.0004"),
+        ({"sample_time": 1e-6}, r"sample_time: must be in \[2.5e-05, 0.1\] s"),
+        ({"sample_time": 0.5}, r"sample_time: must be in \[2.5e-05, 0.1\] s"),
+        ({"sample_time": 4.0000001e-4}, "sample_time: must be a whole number of nanoseconds"),
+        ({"axes": ["x", "x"]}, "axes: names must be distinct"),
+        ({"axes": []}, "axes: must be a list of 1 to 8"),
+        ({"axes": [f"a{i}" for i in range(9)]}, "axes: must be a list of 1 to 8"),
+        ({"axes": ["x-1"]}, r"axis name 'x-1' must be"),
+        ({"axes": ["q"]}, r"unknown channel 'r1_x'; valid: \('r2_q', 'r1_q'\)"),
         ({"experiments": []}, "experiments: must be a non-empty list"),
         ({"experiments": [{"name": "e", "excite": ["r3_x"]}]}, "unknown channel 'r3_x'"),
         ({"experiments": [{"name": "e", "excite": ["r1_x"], "periods": 0}]}, r"periods: must be in \[1"),
@@ -135,3 +142,43 @@ def test_load_plan_errors(tmp_path):
     bad.write_text("experiments: [\n")
     with pytest.raises(PlanError, match="not valid YAML"):
         load_plan(bad)
+
+
+@pytest.mark.parametrize(("axes", "dt"), [(["z"], 1e-3), (["x", "y", "rz"], 1e-4)])
+def test_plan_any_axes_and_rate(axes, dt):
+    """Channels r2_<axis>..., r1_<axis>...; lines at k / (N dt); the DFT of each column."""
+    n = len(axes)
+    period = 1000
+    d = {"sample_time": dt, "axes": axes, "period_samples": period, "experiments": [
+        {"name": f"id_{a}", "excite": [f"r1_{a}"], "grid": {"type": "all", "f_min": 0.0,
+                                                            "f_max": 0.2 / dt},
+         "amplitude": {"type": "flat", "rms": 1.0}, "periods": 2, "transient_periods": 1, "seed": 3}
+        for a in axes] + [{"name": "val", "purpose": "validation", "excite": [f"r2_{axes[-1]}"],
+                            "amplitude": {"type": "flat", "rms": 1e-6}, "periods": 2}]}
+    plan = plan_from_dict(d)
+    assert (plan.axes, plan.n_axes, plan.sample_time) == (tuple(axes), n, dt)
+    assert plan.channels == tuple(f"r2_{a}" for a in axes) + tuple(f"r1_{a}" for a in axes)
+    r = plan_signal(plan)
+    assert r.shape == (plan.total_samples, 2 * n)
+    for i, e in enumerate(plan.experiments[:n]):
+        assert e.channel_indices == (n + i,)
+        # 0.2 fs = 200 bins of a 1000-sample period, at k / (N dt) Hz
+        np.testing.assert_allclose(e.frequencies, np.arange(1, 201) / (period * dt))
+        seg = r[e.steady_start:e.steady_start + period]
+        X = np.fft.rfft(seg, axis=0) * 2 / period
+        np.testing.assert_allclose(np.abs(X[1:201, n + i]), np.full(200, np.sqrt(2 / 200)), rtol=1e-12)
+        assert np.max(np.abs(np.delete(seg, n + i, axis=1))) == 0.0
+        rng = np.random.default_rng([3, n + i])  # phases: seed and index in plan.channels
+        np.testing.assert_allclose(np.angle(X[1:201, n + i]),
+                                   np.angle(np.exp(1j * rng.uniform(0, 2 * np.pi, 200))), atol=1e-9)
+    assert plan.experiments[-1].channel_indices == (n - 1,)
+    again = Plan.from_json(plan.to_json())
+    assert again == plan and json.loads(plan.to_json())["axes"] == axes
+
+
+def test_default_plan_json_gains_only_the_axes_key():
+    """A plan without sample_time / axes resolves as before issue 11 plus "axes": ["x", "y"]."""
+    plan = _plan()
+    d = json.loads(plan.to_json())
+    assert d.pop("axes") == ["x", "y"] and d["sample_time"] == 4e-4
+    assert plan.channels == CHANNELS == ("r2_x", "r2_y", "r1_x", "r1_y")

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 import yaml
 
-from rcrid_nodes.lti import TS, freqresp
+from rcrid_nodes.errors import SampleTimeMismatchError
+from rcrid_nodes.lti import DEFAULT_SAMPLE_TIME as TS
+from rcrid_nodes.lti import freqresp
 from rcrid_nodes.weights import (
     DEFAULT_LOOP_SHAPING,
     WeightError,
@@ -125,3 +127,50 @@ def test_bad_weight_descriptions():
         weights_from_dict({"loop_shaping": {"masses": 3}})
     with pytest.raises(WeightError, match="does not exist"):
         Weights.from_yaml("/nonexistent/weights.yaml")
+
+
+@pytest.mark.parametrize(("n_axes", "dt"), [(1, 1e-3), (3, 1e-4)])
+def test_default_weights_any_axes_and_rate(n_axes, dt):
+    """default_weights(n, dt): n x n, dt carried, the same 90 Hz crossover per axis.
+
+    Independent truth: |ZOH of 1/(m s^2)| = dt^2 cos(t/2) / (4 m sin^2(t/2)), t = w dt.
+    """
+    w = default_weights(n_axes, dt)
+    assert w.n_axes == n_axes and w.dt == dt
+    for name in ("Wy", "Wu", "V2", "V1"):
+        sys = getattr(w, name)
+        assert (sys.ninputs, sys.noutputs, float(sys.dt)) == (n_axes, n_axes, dt), name
+    assert (w.W.ninputs, w.V.noutputs) == (2 * n_axes, 2 * n_axes)
+    t = 2 * np.pi * 90.0 * dt
+    p_nom = dt**2 * np.cos(t / 2) / (4 * 20.0 * np.sin(t / 2) ** 2)
+    L = freqresp(w.Wy, [90.0])[0] @ freqresp(w.V1, [90.0])[0]
+    np.testing.assert_allclose(np.abs(np.diag(L)) * p_nom, np.ones(n_axes), rtol=1e-9)
+    np.testing.assert_array_equal(np.abs(L - np.diag(np.diag(L))), 0.0)
+
+
+def test_weights_file_carries_its_sample_time(tmp_path):
+    d = {"sample_time": 1e-3, "loop_shaping": {"mass_kg": [10.0], "crossover_hz": 40.0,
+                                               "lead": {"zero_hz": 15.0, "pole_hz": 120.0}}}
+    w = weights_from_dict(d)
+    assert (w.n_axes, w.dt) == (1, 1e-3)
+    assert weights_from_dict(d, n_axes=1, sample_time=1e-3).dt == 1e-3
+    with pytest.raises(SampleTimeMismatchError,
+                       match=r"the weights has 0.001 s \(1000 Hz\), the data has 0.0004 s"):
+        weights_from_dict(d, sample_time=4e-4)
+    with pytest.raises(WeightError, match=r"mass_kg: one number or one per axis \(3\)"):
+        weights_from_dict(d, n_axes=3)
+    with pytest.raises(WeightError, match=r"weights.sample_time: must be in \[2.5e-05, 0.1\] s"):
+        weights_from_dict(d | {"sample_time": 2.0})
+    # explicit diagonal weights: one entry per axis
+    gain = {"zeros_hz": [], "poles_hz": [], "gain": 1.0}
+    spec = {"explicit": {k: {"diag": [gain] * 3} for k in ("Wy", "Wu", "V2", "V1")}}
+    assert weights_from_dict(spec, sample_time=1e-4).V1.ninputs == 3
+    with pytest.raises(WeightError, match=r"diag: must list one zpk entry per axis \(2\)"):
+        weights_from_dict(spec, n_axes=2)
+    # the four weights of one set share n and dt
+    with pytest.raises(WeightError, match="weight Wu: must be 2x2, got 1x1"):
+        Weights(Wy=default_weights().Wy, Wu=default_weights(1).Wu, V2=default_weights().V2,
+                V1=default_weights().V1)
+    with pytest.raises(WeightError, match="sample times disagree: weight V2 has 0.001 s"):
+        Weights(Wy=default_weights().Wy, Wu=default_weights().Wu,
+                V2=default_weights(2, 1e-3).V2, V1=default_weights().V1)

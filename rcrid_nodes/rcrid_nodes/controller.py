@@ -24,8 +24,9 @@ import control
 import numpy as np
 
 from rcrid_nodes.config_io import clip, load_yaml_file, parse_json_text, read_text_file, short_repr
-from rcrid_nodes.errors import ControllerError
-from rcrid_nodes.lti import TS
+from rcrid_nodes.errors import ControllerError, DimensionMismatchError, RcridError
+from rcrid_nodes.lti import DEFAULT_SAMPLE_TIME, check_same_sample_time, check_sample_time
+from rcrid_nodes.plan import MAX_AXES
 
 __all__ = [
     "MAX_CONTROLLER_BYTES", "MAX_CONTROLLER_STATES", "ControllerError", "DiscreteController",
@@ -63,12 +64,24 @@ def _axis_controller_ct(bandwidth_hz: float) -> control.TransferFunction:
     return integrator * lead * lowpass
 
 
-def _rigid_body_model(mass: float) -> control.StateSpace:
-    """Nominal design model: ZOH of 1/(m s^2) plus one sample of computational delay."""
+def _rigid_body_model(mass: float, dt: float) -> control.StateSpace:
+    """Nominal design model: ZOH (sample time ``dt``) of 1/(m s^2) plus one sample of delay."""
     g = control.ss([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0 / mass]], [[1.0, 0.0]], [[0.0]])
-    gd = control.c2d(g, TS, method="zoh")
-    delay = control.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], TS)
+    gd = control.c2d(g, dt, method="zoh")
+    delay = control.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], dt)
     return control.series(delay, gd)
+
+
+def _block_diagonal(axis: control.StateSpace, n_axes: int) -> control.StateSpace:
+    """``diag(axis, ..., axis)`` with ``n_axes`` blocks, states grouped per axis."""
+    def blocks(m: np.ndarray) -> np.ndarray:
+        m = np.asarray(m, dtype=float)
+        out = np.zeros((n_axes * m.shape[0], n_axes * m.shape[1]))
+        for i in range(n_axes):
+            out[i * m.shape[0]:(i + 1) * m.shape[0], i * m.shape[1]:(i + 1) * m.shape[1]] = m
+        return out
+
+    return control.ss(*(blocks(m) for m in (axis.A, axis.B, axis.C, axis.D)), axis.dt)
 
 
 def check_stabilizes_nominal(sys: control.StateSpace, mass: float = 20.0) -> None:
@@ -77,10 +90,11 @@ def check_stabilizes_nominal(sys: control.StateSpace, mass: float = 20.0) -> Non
     The nominal model is the engineering one Cexp is designed on: per axis the ZOH of
     ``1/(m s^2)`` with one sample of computational delay (no knowledge of the true plant).
     A controller that cannot stabilise this model will not stabilise the stage.
+    The number of axes and the sample time are those of ``sys``.
     """
-    rb = _rigid_body_model(mass)
-    P = control.append(rb, rb)
-    loop = control.feedback(control.series(sys, P), np.eye(2))
+    n = sys.ninputs
+    P = _block_diagonal(_rigid_body_model(mass, float(sys.dt)), n)
+    loop = control.feedback(control.series(sys, P), np.eye(n))
     radius = float(np.max(np.abs(np.linalg.eigvals(np.asarray(loop.A))))) if loop.nstates else 0.0
     if not radius < 1.0:
         raise ControllerError(
@@ -88,7 +102,8 @@ def check_stabilizes_nominal(sys: control.StateSpace, mass: float = 20.0) -> Non
             f"with ZOH and one sample delay): closed-loop spectral radius {radius:.6g} >= 1")
 
 
-def cexp(mass: float = 20.0, bandwidth_hz: float = 40.0) -> control.StateSpace:
+def cexp(mass: float = 20.0, bandwidth_hz: float = 40.0, *, n_axes: int = 2,
+         sample_time: float = DEFAULT_SAMPLE_TIME) -> control.StateSpace:
     """Experimental controller Cexp: decentralized PID + lead + low-pass, discrete.
 
     Per axis ``C(s) = K (s + wi)/s * (s/wz + 1)/(s/wp + 1) * wl^2/(s^2 + 2 zeta wl s + wl^2)``
@@ -103,43 +118,53 @@ def cexp(mass: float = 20.0, bandwidth_hz: float = 40.0) -> control.StateSpace:
         Nominal moving mass per axis [kg] the design assumes.
     bandwidth_hz : float
         Crossover frequency of the loop gain [Hz], below Nyquist / 10.
+    n_axes : int
+        Number of axes ``n`` (1 to 8); the controller is ``n x n`` block diagonal.
+    sample_time : float
+        Sample time ``dt`` [s] (25 us to 100 ms, whole nanoseconds).
 
     Returns
     -------
     control.StateSpace
-        Discrete 2-input 2-output controller (``dt = TS``), block diagonal, 8 states,
-        input ``e = r2 - y`` [m], output force [N].
+        Discrete ``n``-input ``n``-output controller (``dt = sample_time``), block
+        diagonal, 4 states per axis, input ``e = r2 - y`` [m], output force [N].
 
     Raises
     ------
     ControllerError
-        If ``mass`` or ``bandwidth_hz`` is not positive and finite, or the bandwidth
-        is too high for the sample rate.
+        If ``mass`` or ``bandwidth_hz`` is not positive and finite, the bandwidth is too
+        high for the sample rate, ``n_axes`` is not in 1..8 or ``sample_time`` is invalid.
 
     Examples
     --------
     >>> C = cexp()
     >>> C.nstates, C.ninputs, C.noutputs
     (8, 2, 2)
+    >>> cexp(n_axes=3, sample_time=1e-4).ninputs
+    3
 
     """
+    if isinstance(n_axes, bool) or not isinstance(n_axes, (int, np.integer)) or not (
+            1 <= n_axes <= MAX_AXES):
+        raise ControllerError(f"cexp: n_axes must be an integer in [1, {MAX_AXES}], "
+                              f"got {short_repr(n_axes)}")
+    try:
+        dt = check_sample_time(sample_time, "cexp: sample_time")
+    except RcridError as exc:
+        raise ControllerError(str(exc)) from None
     if not np.isfinite(mass) or mass <= 0:
         raise ControllerError(f"cexp: mass must be positive and finite, got {short_repr(mass)}")
-    if not np.isfinite(bandwidth_hz) or bandwidth_hz <= 0 or bandwidth_hz > 0.1 / TS / 2:
-        raise ControllerError(f"cexp: bandwidth_hz must be in (0, {0.05 / TS}] Hz, "
-                              f"got {short_repr(bandwidth_hz)}")
+    if not np.isfinite(bandwidth_hz) or bandwidth_hz <= 0 or bandwidth_hz > 0.1 / dt / 2:
+        raise ControllerError(f"cexp: bandwidth_hz must be in (0, {0.05 / dt}] Hz "
+                              f"(Nyquist / 10 at dt = {dt:g} s), got {short_repr(bandwidth_hz)}")
     wc = 2 * np.pi * bandwidth_hz
-    shape_d = control.c2d(control.ss(_axis_controller_ct(bandwidth_hz)), TS, method="tustin",
+    shape_d = control.c2d(control.ss(_axis_controller_ct(bandwidth_hz)), dt, method="tustin",
                           prewarp_frequency=wc)
-    z = np.exp(1j * wc * TS)
-    loop = _evaluate(shape_d, z) * _evaluate(_rigid_body_model(mass), z)
+    z = np.exp(1j * wc * dt)
+    loop = _evaluate(shape_d, z) * _evaluate(_rigid_body_model(mass, dt), z)
     k = 1.0 / abs(loop)
-    axis = control.ss(shape_d.A, shape_d.B, shape_d.C * k, shape_d.D * k, TS)
-    A = np.block([[axis.A, np.zeros_like(axis.A)], [np.zeros_like(axis.A), axis.A]])
-    B = np.block([[axis.B, np.zeros_like(axis.B)], [np.zeros_like(axis.B), axis.B]])
-    C = np.block([[axis.C, np.zeros_like(axis.C)], [np.zeros_like(axis.C), axis.C]])
-    D = np.block([[axis.D, np.zeros_like(axis.D)], [np.zeros_like(axis.D), axis.D]])
-    return control.ss(A, B, C, D, TS)
+    axis = control.ss(shape_d.A, shape_d.B, shape_d.C * k, shape_d.D * k, dt)
+    return _block_diagonal(axis, int(n_axes))
 
 
 def _evaluate(sys: control.StateSpace, z: complex) -> complex:
@@ -172,17 +197,17 @@ class DiscreteController:
         self.x = np.zeros(self._A.shape[0])
 
     def step(self, e: np.ndarray) -> np.ndarray:
-        """Controller output for error ``e[k]`` (shape ``(2,)``); advances the state.
+        """Controller output for error ``e[k]`` (shape ``(n,)``); advances the state.
 
         Parameters
         ----------
         e : array_like
-            Servo error ``r2[k] - y[k]`` [m], shape ``(2,)``.
+            Servo error ``r2[k] - y[k]`` [m], shape ``(n,)``.
 
         Returns
         -------
         numpy.ndarray
-            Feedback force ``v[k]`` [N], shape ``(2,)``.
+            Feedback force ``v[k]`` [N], shape ``(n,)``.
 
         """
         e = np.asarray(e, dtype=float).reshape(-1)
@@ -195,21 +220,30 @@ class DiscreteController:
         self.x = np.zeros(self._A.shape[0])
 
 
-def validate_controller(sys: control.StateSpace) -> None:
-    """Check that ``sys`` can run on the rig.
+def validate_controller(sys: control.StateSpace, *, n_axes: int | None = None,
+                        sample_time: float | None = None) -> None:
+    """Check that ``sys`` can run on a rig: square ``n x n``, discrete at a valid ``dt``.
 
     Parameters
     ----------
     sys : control.StateSpace
         Candidate controller.
+    n_axes : int, optional
+        Required number of axes ``n`` (e.g. the plan's); ``None``: any ``n`` in 1..8.
+    sample_time : float, optional
+        Required sample time (e.g. the plan's); ``None``: any valid sample time.
 
     Raises
     ------
     ControllerError
-        ``"not a state-space system"``, ``"not discrete-time"``, ``"dt ... must equal
-        TS"``, ``"must be 2x2"``, ``"more than MAX_CONTROLLER_STATES"``, ``"non-finite"``
-        (NaN/Inf entries) or ``"not proper"`` (a transfer function with numerator degree
-        above the denominator's).
+        ``"not a state-space system"``, ``"not discrete-time"``, ``"dt ... must be in"``
+        (25 us to 100 ms), ``"must be square"``, ``"more than MAX_CONTROLLER_STATES"``,
+        ``"non-finite"`` (NaN/Inf entries) or ``"not proper"`` (a transfer function with
+        numerator degree above the denominator's).
+    rcrid_nodes.errors.DimensionMismatchError
+        ``n_axes`` given and the controller has another size (both named).
+    rcrid_nodes.errors.SampleTimeMismatchError
+        ``sample_time`` given and the controller's ``dt`` differs (both named).
 
     """
     if isinstance(sys, control.TransferFunction):
@@ -221,11 +255,19 @@ def validate_controller(sys: control.StateSpace) -> None:
     if not isinstance(sys, control.StateSpace):
         raise ControllerError(f"controller is not a state-space system: {type(sys).__name__}")
     if not control.isdtime(sys, strict=True) or sys.dt is True:
-        raise ControllerError("controller is not discrete-time (needs a numeric dt equal to TS)")
-    if not np.isclose(float(sys.dt), TS, rtol=1e-12, atol=0.0):
-        raise ControllerError(f"controller dt = {short_repr(sys.dt)} must equal TS = {TS}")
-    if sys.ninputs != 2 or sys.noutputs != 2:
-        raise ControllerError(f"controller must be 2x2 (inputs e_x, e_y), got {sys.noutputs}x{sys.ninputs}")
+        raise ControllerError("controller is not discrete-time (needs a numeric dt, the sample time)")
+    try:
+        check_sample_time(float(sys.dt), "controller dt")
+    except RcridError as exc:
+        raise ControllerError(str(exc)) from None
+    if sys.ninputs != sys.noutputs or not 1 <= sys.ninputs <= MAX_AXES:
+        raise ControllerError(f"controller must be square n x n with 1 <= n <= {MAX_AXES} "
+                              f"(inputs: the servo error per axis), got {sys.noutputs}x{sys.ninputs}")
+    if n_axes is not None and sys.ninputs != n_axes:
+        raise DimensionMismatchError(f"controller is {sys.noutputs}x{sys.ninputs} but the plan "
+                                     f"has {n_axes} axes (needs {n_axes}x{n_axes})")
+    if sample_time is not None:
+        check_same_sample_time(float(sys.dt), "the controller", sample_time, "the plan")
     if sys.nstates > MAX_CONTROLLER_STATES:
         raise ControllerError(f"controller has {sys.nstates} states, more than the limit of "
                               f"{MAX_CONTROLLER_STATES} (MAX_CONTROLLER_STATES)")
@@ -239,7 +281,7 @@ def _matrix_to_list(m: np.ndarray) -> list[list[float]]:
 
 
 def _matrix_from(obj: object, name: str, shape: tuple[int | None, int | None]) -> np.ndarray:
-    limit = MAX_CONTROLLER_STATES + 2  # states, or the 2 inputs / outputs
+    limit = MAX_CONTROLLER_STATES + MAX_AXES  # states, or the n inputs / outputs
     if isinstance(obj, (list, tuple)) and (len(obj) > limit or any(
             isinstance(row, (list, tuple)) and len(row) > limit for row in obj)):
         raise ControllerError(f"controller field {name!r} has more than {limit} rows or "
@@ -263,7 +305,7 @@ def controller_to_dict(sys: control.StateSpace, name: str = "Cexp") -> dict:
     Parameters
     ----------
     sys : control.StateSpace
-        Discrete 2x2 controller.
+        Discrete n x n controller.
     name : str
         Name stored with the realisation.
 
@@ -290,13 +332,16 @@ def controller_to_dict(sys: control.StateSpace, name: str = "Cexp") -> dict:
     }
 
 
-def controller_from_dict(d: dict) -> control.StateSpace:
+def controller_from_dict(d: dict, *, n_axes: int | None = None,
+                         sample_time: float | None = None) -> control.StateSpace:
     """Controller from the dictionary of :func:`controller_to_dict`.
 
     Parameters
     ----------
     d : dict
         Mapping with keys ``dt``, ``A``, ``B``, ``C``, ``D`` (``name`` optional).
+    n_axes, sample_time : optional
+        Required size and sample time (see :func:`validate_controller`).
 
     Returns
     -------
@@ -337,7 +382,7 @@ def controller_from_dict(d: dict) -> control.StateSpace:
     if not np.isfinite(dt) or dt <= 0:
         raise ControllerError(f"controller is not discrete-time: dt = {short_repr(d['dt'])}")
     sys = control.ss(A, B, C, D, dt)
-    validate_controller(sys)
+    validate_controller(sys, n_axes=n_axes, sample_time=sample_time)
     return sys
 
 
@@ -367,7 +412,7 @@ def save_controller(sys: control.StateSpace, path: str | Path, name: str = "Cexp
     Parameters
     ----------
     sys : control.StateSpace
-        Discrete 2x2 controller.
+        Discrete n x n controller.
     path : str or pathlib.Path
         Target file; the suffix selects the format.
     name : str

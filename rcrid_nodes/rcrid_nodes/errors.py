@@ -16,6 +16,18 @@ class ParameterError(RcridError):
     """A parameter (file, node parameter, command-line value) is unknown, mistyped or out of range."""
 
 
+class SampleTimeError(RcridError):
+    """A sample time is not a number in [25 us, 100 ms], or not whole nanoseconds."""
+
+
+class SampleTimeMismatchError(SampleTimeError):
+    """Plan, controller, weights or models carry different sample times (both named)."""
+
+
+class DimensionMismatchError(RcridError):
+    """Plan, controller, weights or data have different numbers of axes (both named)."""
+
+
 class CdrError(RcridError):
     """A serialized CDR message does not have the expected layout."""
 

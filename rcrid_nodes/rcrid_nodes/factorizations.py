@@ -27,13 +27,16 @@ import control
 import numpy as np
 import scipy.linalg
 
-from rcrid_nodes.errors import RcridError
-from rcrid_nodes.lti import TS, freqresp
+from rcrid_nodes.errors import DimensionMismatchError, RcridError
+from rcrid_nodes.lti import check_same_sample_time, freqresp
 from rcrid_nodes.weights import Weights, inverse
 
-#: Frequencies [Hz] on which a model reduction must reproduce the response exactly.
-_CHECK_GRID = np.geomspace(0.05, 0.5 / TS * 0.999, 97)
 _EXACT_RTOL = 1e-10
+
+
+def _check_grid(dt: float) -> np.ndarray:
+    """Frequencies [Hz] on which a model reduction must reproduce the response exactly."""
+    return np.geomspace(0.05, 0.5 / dt * 0.999, 97)
 
 
 class FactorizationError(RcridError):
@@ -76,7 +79,8 @@ def exact_minreal(sys: control.StateSpace) -> control.StateSpace:
     red = control.ss(*_mats(red), sys.dt)
     if red.nstates == sys.nstates:
         return sys
-    if _rel_error(freqresp(red, _CHECK_GRID), freqresp(sys, _CHECK_GRID)) > _EXACT_RTOL:
+    grid = _check_grid(float(sys.dt))
+    if _rel_error(freqresp(red, grid), freqresp(sys, grid)) > _EXACT_RTOL:
         return sys
     return red
 
@@ -158,9 +162,9 @@ class CoinnerLCF:
     Attributes
     ----------
     Ne : control.StateSpace
-        ``Ne~`` (2x4), ``Ne~ Ne~^* = I`` on the unit circle, columns ``[Ne~2, Ne~1]``.
+        ``Ne~`` (n x 2n), ``Ne~ Ne~^* = I`` on the unit circle, columns ``[Ne~2, Ne~1]``.
     De : control.StateSpace
-        ``De~`` (2x2), stable, ``De~ = M^T`` of :func:`inner_rcf` of the transpose.
+        ``De~`` (n x n), stable, ``De~ = M^T`` of :func:`inner_rcf` of the transpose.
     """
 
     Ne: control.StateSpace
@@ -168,24 +172,30 @@ class CoinnerLCF:
 
     @property
     def Ne2(self) -> control.StateSpace:
-        """``Ne~2``: the columns of ``Ne~`` multiplying ``V2^-1 r2`` (first two)."""
+        """``Ne~2``: the columns of ``Ne~`` multiplying ``V2^-1 r2`` (first n)."""
         A, B, C, D = _mats(self.Ne)
-        return control.ss(A, B[:, :2], C, D[:, :2], self.Ne.dt)
+        n = self.De.ninputs
+        return control.ss(A, B[:, :n], C, D[:, :n], self.Ne.dt)
 
     @property
     def Ne1(self) -> control.StateSpace:
-        """``Ne~1``: the columns of ``Ne~`` multiplying ``V1^-1 r1`` (last two)."""
+        """``Ne~1``: the columns of ``Ne~`` multiplying ``V1^-1 r1`` (last n)."""
         A, B, C, D = _mats(self.Ne)
-        return control.ss(A, B[:, 2:], C, D[:, 2:], self.Ne.dt)
+        n = self.De.ninputs
+        return control.ss(A, B[:, n:], C, D[:, n:], self.Ne.dt)
 
 
-def _check_square_2x2(sys: control.StateSpace, name: str) -> None:
+def _check_square(sys: control.StateSpace, name: str, weights: Weights) -> None:
+    """``sys`` is discrete, ``n x n`` and at the weights' ``dt`` (``n`` of the weights)."""
     if not isinstance(sys, control.StateSpace):
         raise FactorizationError(f"{name} must be a control.StateSpace, got {type(sys).__name__}")
-    if not control.isdtime(sys, strict=True) or not np.isclose(float(sys.dt), TS):
-        raise FactorizationError(f"{name} must be discrete-time with dt = {TS}, got {sys.dt}")
-    if sys.ninputs != 2 or sys.noutputs != 2:
-        raise FactorizationError(f"{name} must be 2x2, got {sys.noutputs}x{sys.ninputs}")
+    if not control.isdtime(sys, strict=True) or sys.dt is True:
+        raise FactorizationError(f"{name} must be discrete-time with a numeric dt, got {sys.dt}")
+    check_same_sample_time(float(sys.dt), name, weights.dt, "the weights")
+    n = weights.n_axes
+    if sys.ninputs != n or sys.noutputs != n:
+        raise DimensionMismatchError(f"{name} must be {n}x{n} like the weights, got "
+                                     f"{sys.noutputs}x{sys.ninputs}")
 
 
 def coinner_lcf(C: control.StateSpace, weights: Weights) -> CoinnerLCF:
@@ -194,7 +204,7 @@ def coinner_lcf(C: control.StateSpace, weights: Weights) -> CoinnerLCF:
     Parameters
     ----------
     C : control.StateSpace
-        The experimental controller Cexp (2x2 discrete, input ``r2 - y``).
+        The experimental controller Cexp (n x n discrete, input ``r2 - y``).
     weights : Weights
         Input weights ``V2``, ``V1`` are used.
 
@@ -206,7 +216,9 @@ def coinner_lcf(C: control.StateSpace, weights: Weights) -> CoinnerLCF:
     Raises
     ------
     FactorizationError
-        If ``C`` is not 2x2 discrete or the Riccati equation has no stabilizing solution.
+        If ``C`` is not discrete or the Riccati equation has no stabilizing solution.
+    rcrid_nodes.errors.DimensionMismatchError, rcrid_nodes.errors.SampleTimeMismatchError
+        ``C`` and the weights differ in size or ``dt``.
 
     Notes
     -----
@@ -216,10 +228,11 @@ def coinner_lcf(C: control.StateSpace, weights: Weights) -> CoinnerLCF:
     (:func:`inner_rcf`), ``[C V2, V1] = M^-T N^T``: ``De~ = M^T``, ``Ne~ = N^T``, and
     ``N^T (N^T)^* = (N^* N)^T = I`` on the unit circle.
     """
-    _check_square_2x2(C, "controller C")
+    _check_square(C, "controller C", weights)
+    n = C.ninputs
     wide = control.ss(control.append(control.series(weights.V2, C), weights.V1))
     # [C V2, V1] as one system: inputs [w2; w1] -> C V2 w2 + V1 w1
-    sum_out = control.ss([], [], [], np.hstack([np.eye(2), np.eye(2)]), C.dt)
+    sum_out = control.ss([], [], [], np.hstack([np.eye(n), np.eye(n)]), C.dt)
     wide = exact_minreal(control.series(wide, sum_out))
     N, M = inner_rcf(_transpose(wide), name="[C V2, V1]^T")
     return CoinnerLCF(Ne=_transpose(N), De=_transpose(M))
@@ -232,9 +245,9 @@ class NormalizedRCF:
     Attributes
     ----------
     Nc : control.StateSpace
-        ``Nc = Wu^-1 Nw`` (2x2, stable).
+        ``Nc = Wu^-1 Nw`` (n x n, stable).
     Dc : control.StateSpace
-        ``Dc = Wy^-1 Dw`` (2x2, stable).
+        ``Dc = Wy^-1 Dw`` (n x n, stable).
     """
 
     Nc: control.StateSpace
@@ -247,7 +260,7 @@ def weighted_normalized_rcf(C: control.StateSpace, weights: Weights) -> Normaliz
     Parameters
     ----------
     C : control.StateSpace
-        The controller (2x2 discrete).
+        The controller (n x n discrete).
     weights : Weights
         ``Wu`` and ``Wy`` are used.
 
@@ -259,7 +272,9 @@ def weighted_normalized_rcf(C: control.StateSpace, weights: Weights) -> Normaliz
     Raises
     ------
     FactorizationError
-        If ``C`` is not 2x2 discrete or the Riccati equation has no stabilizing solution.
+        If ``C`` is not discrete or the Riccati equation has no stabilizing solution.
+    rcrid_nodes.errors.DimensionMismatchError, rcrid_nodes.errors.SampleTimeMismatchError
+        ``C`` and the weights differ in size or ``dt``.
 
     Notes
     -----
@@ -268,15 +283,16 @@ def weighted_normalized_rcf(C: control.StateSpace, weights: Weights) -> Normaliz
     ``K = Nw Dw^-1`` with ``[Nw; Dw]`` inner (the normalized RCF), and
     ``Nc = Wu^-1 Nw``, ``Dc = Wy^-1 Dw`` satisfy (14) and ``Nc Dc^-1 = Wu^-1 K Wy = C``.
     """
-    _check_square_2x2(C, "controller C")
+    _check_square(C, "controller C", weights)
+    n = C.ninputs
     K = exact_minreal(control.series(inverse(weights.Wy), C, weights.Wu))
     A, B, Ck, Dk = _mats(K)
-    G = control.ss(A, B, np.vstack([Ck, np.zeros((2, A.shape[0]))]),
-                   np.vstack([Dk, np.eye(2)]), C.dt)
+    G = control.ss(A, B, np.vstack([Ck, np.zeros((n, A.shape[0]))]),
+                   np.vstack([Dk, np.eye(n)]), C.dt)
     N, _ = inner_rcf(G, name="[Wu C Wy^-1; I]")
     An, Bn, Cn, Dn = _mats(N)
-    Nw = control.ss(An, Bn, Cn[:2], Dn[:2], C.dt)
-    Dw = control.ss(An, Bn, Cn[2:], Dn[2:], C.dt)
+    Nw = control.ss(An, Bn, Cn[:n], Dn[:n], C.dt)
+    Dw = control.ss(An, Bn, Cn[n:], Dn[n:], C.dt)
     Nc = exact_minreal(control.series(Nw, inverse(weights.Wu)))
     Dc = exact_minreal(control.series(Dw, inverse(weights.Wy)))
     return NormalizedRCF(Nc=Nc, Dc=Dc)
@@ -344,7 +360,7 @@ def control_relevant_rcf(
     Parameters
     ----------
     P_hat : control.StateSpace
-        Model (2x2 discrete), stabilized by ``C``.
+        Model (n x n discrete), stabilized by ``C``.
     lcf : CoinnerLCF
         ``{Ne~, De~}`` of ``[C V2, V1]`` from :func:`coinner_lcf`.
     weights : Weights
@@ -372,7 +388,8 @@ def control_relevant_rcf(
     De~ (I + C P^)``, the poles are those of the loop ``(P^, C)`` plus the stable poles
     of ``V1``, ``V2`` and ``V2^-1``.
     """
-    _check_square_2x2(P_hat, "model P_hat")
+    _check_square(P_hat, "model P_hat", weights)
+    n, dt = P_hat.ninputs, float(P_hat.dt)
     poles = closed_loop_poles(P_hat, C)
     worst = poles[np.argmax(np.abs(poles))]
     if abs(worst) >= 1.0:
@@ -390,11 +407,11 @@ def control_relevant_rcf(
     Dw = Dv @ Dp
     Cy = np.hstack([Cp, np.zeros((Cp.shape[0], nv))])  # y = P^ u = Cy xw + Dp u
     Ae, Be, Ce, De = _mats(control.ss(np.asarray(lcf.Ne.A), np.hstack([lcf.Ne.B, lcf.De.B]),
-                                      lcf.Ne.C, np.hstack([lcf.Ne.D, lcf.De.D]), TS))
+                                      lcf.Ne.C, np.hstack([lcf.Ne.D, lcf.De.D]), dt))
     if not np.allclose(np.asarray(lcf.Ne.A), np.asarray(lcf.De.A), rtol=0, atol=0):
         raise FactorizationError("control_relevant_rcf: Ne~ and De~ must share their realization")
-    Bn2, Bd = Be[:, :2], Be[:, 4:]
-    Dn2, Dd = De[:, :2], De[:, 4:]
+    Bn2, Bd = Be[:, :n], Be[:, 2 * n:]
+    Dn2, Dd = De[:, :n], De[:, 2 * n:]
     ne, nw = Ae.shape[0], Aw.shape[0]
     # Ce xe + Dn2 (Cw xw + Dw u) + Dd u = v  ->  u = E^-1 (v - Ce xe - Dn2 Cw xw)
     E = Dd + Dn2 @ Dw
@@ -407,11 +424,11 @@ def control_relevant_rcf(
     Bu = np.vstack([Bd + Bn2 @ Dw, Bw])
     A = A + Bu @ Kx
     B = Bu @ Ei
-    y_x = np.hstack([np.zeros((2, ne)), Cy]) + Dp @ Kx
+    y_x = np.hstack([np.zeros((n, ne)), Cy]) + Dp @ Kx
     y_v = Dp @ Ei
     Cout = np.vstack([y_x, Kx])
     Dout = np.vstack([y_v, Ei])
-    ND = control.ss(A, B, Cout, Dout, TS)
+    ND = control.ss(A, B, Cout, Dout, dt)
     rho = max(np.abs(np.linalg.eigvals(A)), default=0.0)
     if rho >= 1.0:
         raise NotStabilizingError(
@@ -419,6 +436,6 @@ def control_relevant_rcf(
         )
     ND = exact_minreal(ND)
     A2, B2, C2, D2 = _mats(ND)
-    N_hat = control.ss(A2, B2, C2[:2], D2[:2], TS)
-    D_hat = control.ss(A2, B2, C2[2:], D2[2:], TS)
+    N_hat = control.ss(A2, B2, C2[:n], D2[:n], dt)
+    D_hat = control.ss(A2, B2, C2[n:], D2[n:], dt)
     return N_hat, D_hat

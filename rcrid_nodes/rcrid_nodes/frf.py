@@ -3,10 +3,10 @@
 The loop (paper Fig. 1, eq. (2)) has ``T(P, C) = [P; I] (I + C P)^-1 [C  I]``, i.e.
 ``T = T_r1 [C  I]`` with ``T_r1 = [P; I] (I + C P)^-1``. At every excited line the
 controller response ``C(e^jw)`` is known exactly, so the effective input of an experiment
-is ``rho = C r2 + r1`` (two forces) and ``z = [y; u] = T_r1 rho``. Stacking the
+is ``rho = C r2 + r1`` (``n`` forces for ``n`` axes) and ``z = [y; u] = T_r1 rho``. Stacking the
 experiments of one identification group (one experiment per input channel, or orthogonal
 multisines with Hadamard sign patterns and shared phases) gives ``Z = T_r1 Rho`` per line,
-``T_r1 = Z Rho^+`` whenever ``Rho`` (2 x n_experiments) has rank 2.
+``T_r1 = Z Rho^+`` whenever ``Rho`` (n x n_experiments) has rank n.
 
 Only the steady-state periods are used (the ``transient_periods`` of every experiment are
 dropped). Each period is transformed with the DFT of its length; ``Z`` is the mean over
@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 import scipy.stats
 
-from rcrid_nodes.errors import RcridError
+from rcrid_nodes.errors import ParameterError, RcridError
 from rcrid_nodes.factorizations import CoinnerLCF
-from rcrid_nodes.lti import TS, freqresp
+from rcrid_nodes.lti import freqresp
 from rcrid_nodes.weights import Weights
 
 #: Rank tolerance of the excitation matrix ``Rho`` (ratio of its singular values).
@@ -54,7 +54,7 @@ class NonFiniteDataError(FrfError):
 
 
 class NotIdentifiableError(FrfError):
-    """The experiments do not make the 2 x 2 closed-loop response identifiable at a line."""
+    """The experiments do not make the n x n closed-loop response identifiable at a line."""
 
 
 @dataclass(frozen=True)
@@ -70,15 +70,15 @@ class ClosedLoopFRF:
     period_samples : int
         Period length of the group.
     T : numpy.ndarray
-        ``(nf, 4, 4)`` estimate of ``T(Po, C)`` (2): ``[r2; r1] -> [y; u]``.
+        ``(nf, 2n, 2n)`` estimate of ``T(Po, C)`` (2): ``[r2; r1] -> [y; u]`` (``n`` axes).
     T_r1 : numpy.ndarray
-        ``(nf, 4, 2)`` estimate of ``[Po; I] (I + C Po)^-1``.
+        ``(nf, 2n, n)`` estimate of ``[Po; I] (I + C Po)^-1``.
     T_r1_cov : numpy.ndarray
-        ``(nf, 8, 8)`` covariance of ``vec(T_r1)`` (columns stacked).
+        ``(nf, 2n^2, 2n^2)`` covariance of ``vec(T_r1)`` (columns stacked).
     T_var : numpy.ndarray
-        ``(nf, 4, 4)`` variance of every element of ``T``.
+        ``(nf, 2n, 2n)`` variance of every element of ``T``.
     controller : numpy.ndarray
-        ``(nf, 2, 2)`` controller response ``C(e^jw)`` at the lines.
+        ``(nf, n, n)`` controller response ``C(e^jw)`` at the lines.
     dof : int
         Periods minus one (smallest over the experiments): degrees of freedom of the
         variance estimate.
@@ -104,13 +104,14 @@ class ClosedLoopFRF:
     source: str
 
     def band(self, level: float = 0.99) -> np.ndarray:
-        """Radius ``(nf, 4, 4)`` of the per-element confidence disc of ``T`` at ``level``."""
+        """Radius ``(nf, 2n, 2n)`` of the per-element confidence disc of ``T`` at ``level``."""
         return band_radius(self.T_var, self.dof, level)
 
     @property
     def plant(self) -> np.ndarray:
-        """``(nf, 2, 2)`` plant FRF ``Po = T_yr1 T_ur1^-1`` (for baselines and plots only)."""
-        return self.T_r1[:, :2, :] @ np.linalg.inv(self.T_r1[:, 2:, :])
+        """``(nf, n, n)`` plant FRF ``Po = T_yr1 T_ur1^-1`` (for baselines and plots only)."""
+        n = self.T_r1.shape[2]
+        return self.T_r1[:, :n, :] @ np.linalg.inv(self.T_r1[:, n:, :])
 
 
 @dataclass(frozen=True)
@@ -122,15 +123,15 @@ class CoprimeFactorFRF:
     f, lines : numpy.ndarray
         ``(nf,)`` line frequencies [Hz] and harmonic indices.
     NoDo : numpy.ndarray
-        ``(nf, 4, 2)`` estimate of ``[No; Do]``.
+        ``(nf, 2n, n)`` estimate of ``[No; Do]``.
     cov : numpy.ndarray
-        ``(nf, 8, 8)`` covariance of ``vec([No; Do])``.
+        ``(nf, 2n^2, 2n^2)`` covariance of ``vec([No; Do])``.
     var : numpy.ndarray
-        ``(nf, 4, 2)`` variance of every element.
+        ``(nf, 2n, n)`` variance of every element.
     dof : int
         Degrees of freedom of the variance estimate.
     T : numpy.ndarray
-        ``(nf, 4, 4)`` the closed-loop FRF ``T(Po, C)`` it came from (for criterion (9)).
+        ``(nf, 2n, 2n)`` the closed-loop FRF ``T(Po, C)`` it came from (for criterion (9)).
     """
 
     f: np.ndarray
@@ -142,7 +143,7 @@ class CoprimeFactorFRF:
     T: np.ndarray
 
     def band(self, level: float = 0.99) -> np.ndarray:
-        """Radius ``(nf, 4, 2)`` of the per-element confidence disc at ``level``."""
+        """Radius ``(nf, 2n, n)`` of the per-element confidence disc at ``level``."""
         return band_radius(self.var, self.dof, level)
 
 
@@ -165,9 +166,9 @@ def band_radius(var: np.ndarray, dof: int, level: float = 0.99) -> np.ndarray:
         ``level`` for circular complex Gaussian errors.
     """
     if not 0.0 < level < 1.0:
-        raise ValueError(f"band level must be in (0, 1), got {level}")
+        raise ParameterError(f"band level must be in (0, 1), got {level}")
     if dof < 1:
-        raise ValueError(f"band needs dof >= 1, got {dof}")
+        raise ParameterError(f"band needs dof >= 1, got {dof}")
     return np.sqrt(scipy.stats.f.ppf(level, 2, 2 * dof) * np.asarray(var))
 
 
@@ -207,7 +208,7 @@ def _period_spectra(record: Any, exp: Any, lines: np.ndarray, p0: int = 0,
                     p1: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """DFT of the steady-state periods ``p0 <= p < p1`` of ``z = [y; u]`` and ``r = [r2; r1]`` at ``lines``.
 
-    Returns ``Z (p1 - p0, nf, 4)`` and ``R (p1 - p0, nf, 4)``. Only those periods are read
+    Returns ``Z (p1 - p0, nf, 2n)`` and ``R (p1 - p0, nf, 2n)`` for ``n`` axes. Only those periods are read
     from the record (``record.y[a:b]``, ...).
     """
     src = getattr(record, "source", "record")
@@ -238,7 +239,7 @@ def _period_spectra(record: Any, exp: Any, lines: np.ndarray, p0: int = 0,
                 f"{src}: experiment {exp.name!r}: signal {name} is not finite at sample "
                 f"k = {a + i} (value {x[i].tolist()})"
             )
-        seg[name] = x.reshape(p1 - p0, exp.period_samples, 2)
+        seg[name] = x.reshape(p1 - p0, exp.period_samples, x.shape[1])
     z = np.concatenate([seg["y"], seg["u"]], axis=2)
     r = np.concatenate([seg["r2"], seg["r1"]], axis=2)
     Z = np.fft.rfft(z, axis=1)[:, lines, :]
@@ -250,23 +251,22 @@ def _period_moments(record: Any, exp: Any,
                     lines: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """Mean spectra over the steady-state periods and the scatter of ``Z`` about its mean.
 
-    Returns ``zbar (nf, 4)``, ``rbar (nf, 4)``, ``S = sum_p (Z_p - zbar)(Z_p - zbar)^H``
-    ``(nf, 4, 4)`` and the number of periods ``P``. The periods are transformed in blocks
+    Returns ``zbar (nf, 2n)``, ``rbar (nf, 2n)``, ``S = sum_p (Z_p - zbar)(Z_p - zbar)^H``
+    ``(nf, 2n, 2n)`` and the number of periods ``P``. The periods are transformed in blocks
     of about :data:`BLOCK_SAMPLES` samples, twice (means first, then the scatter), so the
     memory is that of a block, however long the experiment.
     """
     P = exp.periods
     step = max(1, BLOCK_SAMPLES // exp.period_samples)
     blocks = [(p, min(p + step, P)) for p in range(0, max(P, 1), step)]
-    nf = lines.size
-    zsum = np.zeros((nf, 4), dtype=complex)
-    rsum = np.zeros((nf, 4), dtype=complex)
+    zsum: np.ndarray | complex = 0.0
+    rsum: np.ndarray | complex = 0.0
     for p0, p1 in blocks:
         Z, R = _period_spectra(record, exp, lines, p0, p1)
-        zsum += Z.sum(axis=0)
-        rsum += R.sum(axis=0)
+        zsum = zsum + Z.sum(axis=0)
+        rsum = rsum + R.sum(axis=0)
     zbar, rbar = zsum / P, rsum / P
-    S = np.zeros((nf, 4, 4), dtype=complex)
+    S = np.zeros(zbar.shape + zbar.shape[-1:], dtype=complex)
     for p0, p1 in blocks:
         Z, _ = _period_spectra(record, exp, lines, p0, p1) if len(blocks) > 1 else (Z, R)
         dz = Z - zbar
@@ -305,7 +305,7 @@ def closed_loop_frf(
     NonFiniteDataError
         NaN/Inf in a used sample (names experiment, signal and sample index).
     NotIdentifiableError
-        No such experiments, or ``Rho = C R2 + R1`` has rank < 2 at some lines (names the
+        No such experiments, or ``Rho = C R2 + R1`` has rank < n at some lines (names the
         lines and the experiments).
     FrfError
         Experiments of different conditions or period lengths.
@@ -320,38 +320,40 @@ def closed_loop_frf(
     group = _select(plan, purpose, condition, experiments, src)
     period = group[0].period_samples
     lines = np.unique(np.concatenate([np.asarray(e.lines, dtype=np.int64) for e in group]))
-    f = lines / (period * TS)
-    Cf = freqresp(record.controller, f)  # (nf, 2, 2)
+    f = lines / (period * float(plan.sample_time))
+    Cf = freqresp(record.controller, f)  # (nf, n, n)
+    n = Cf.shape[1]
     nf, ne = lines.size, len(group)
-    Zbar = np.zeros((nf, 4, ne), dtype=complex)
-    Rho = np.zeros((nf, 2, ne), dtype=complex)
-    covZ = np.zeros((nf, 4 * ne, 4 * ne), dtype=complex)
+    Zbar = np.zeros((nf, 2 * n, ne), dtype=complex)
+    Rho = np.zeros((nf, n, ne), dtype=complex)
+    covZ = np.zeros((nf, 2 * n * ne, 2 * n * ne), dtype=complex)
     for j, exp in enumerate(group):
-        zbar, rbar, S, P = _period_moments(record, exp, lines)  # (nf, 4), (nf, 4), (nf, 4, 4)
-        covZ[:, 4 * j:4 * j + 4, 4 * j:4 * j + 4] = S / (P - 1) / P
+        zbar, rbar, S, P = _period_moments(record, exp, lines)  # (nf, 2n), (nf, 2n), (nf, 2n, 2n)
+        covZ[:, 2 * n * j:2 * n * (j + 1), 2 * n * j:2 * n * (j + 1)] = S / (P - 1) / P
         Zbar[:, :, j] = zbar
-        Rho[:, :, j] = (Cf @ rbar[:, :2, None])[:, :, 0] + rbar[:, 2:]
-    sv = np.linalg.svd(Rho, compute_uv=False)  # (nf, min(2, ne))
-    if ne < 2:
+        Rho[:, :, j] = (Cf @ rbar[:, :n, None])[:, :, 0] + rbar[:, n:]
+    sv = np.linalg.svd(Rho, compute_uv=False)  # (nf, min(n, ne))
+    if ne < n:
         bad = np.arange(nf)
     else:
         bad = np.flatnonzero(sv[:, -1] <= RANK_TOLERANCE * np.maximum(sv[:, 0], 1e-300))
     if bad.size:
         shown = ", ".join(f"{x:g}" for x in f[bad[:8]]) + (" ..." if bad.size > 8 else "")
         raise NotIdentifiableError(
-            f"{src}: the plan does not make the 2x2 response identifiable: the excitation "
-            f"C r2 + r1 of experiments {[e.name for e in group]} has rank < 2 at "
-            f"{bad.size} of {nf} lines ({shown} Hz); excite both input directions at every line"
+            f"{src}: the plan does not make the {n}x{n} response identifiable: the excitation "
+            f"C r2 + r1 of experiments {[e.name for e in group]} has rank < {n} at "
+            f"{bad.size} of {nf} lines ({shown} Hz); excite every input direction at every line"
         )
-    Rp = np.linalg.pinv(Rho)  # (nf, ne, 2)
+    Rp = np.linalg.pinv(Rho)  # (nf, ne, n)
     T_r1 = Zbar @ Rp
-    K = np.einsum("kej,ab->kjaeb", Rp, np.eye(4)).reshape(nf, 8, 4 * ne)  # Rp^T kron I4
+    eye2n = np.eye(2 * n)
+    K = np.einsum("kej,ab->kjaeb", Rp, eye2n).reshape(nf, 2 * n * n, 2 * n * ne)  # Rp^T kron I
     T_r1_cov = K @ covZ @ np.conj(np.swapaxes(K, 1, 2))
-    CI = np.concatenate([Cf, np.broadcast_to(np.eye(2), (nf, 2, 2))], axis=2)  # [C I]
+    CI = np.concatenate([Cf, np.broadcast_to(np.eye(n), (nf, n, n))], axis=2)  # [C I]
     T = T_r1 @ CI
-    L = np.einsum("kjm,ab->kmajb", CI, np.eye(4)).reshape(nf, 16, 8)  # CI^T kron I4
+    L = np.einsum("kjm,ab->kmajb", CI, eye2n).reshape(nf, 4 * n * n, 2 * n * n)  # CI^T kron I
     T_var = np.real(np.einsum("kij,kjl,kil->ki", L, T_r1_cov, L.conj()))
-    T_var = T_var.reshape(nf, 4, 4, order="F")  # vec stacks columns
+    T_var = T_var.reshape(nf, 2 * n, 2 * n, order="F")  # vec stacks columns
     return ClosedLoopFRF(
         f=f, lines=lines, period_samples=period, T=T, T_r1=T_r1, T_r1_cov=T_r1_cov,
         T_var=T_var, controller=Cf, dof=min(e.periods for e in group) - 1,
@@ -405,21 +407,22 @@ def coprime_factor_frf(frf: ClosedLoopFRF, lcf: CoinnerLCF, weights: Weights) ->
 
     Notes
     -----
-    ``T V Ne~^* = T_r1 [C I] V Ne~^* = T_r1 B`` with ``B = [C V2, V1] Ne~^*`` (2x2 per
-    line), so ``vec([No; Do]) = (B^T kron I4) vec(T_r1)`` carries the covariance.
+    ``T V Ne~^* = T_r1 [C I] V Ne~^* = T_r1 B`` with ``B = [C V2, V1] Ne~^*`` (n x n per
+    line), so ``vec([No; Do]) = (B^T kron I_2n) vec(T_r1)`` carries the covariance.
     """
     f = frf.f
     nf = f.size
+    n = frf.controller.shape[1]
     Ne = freqresp(lcf.Ne, f)
-    V = np.zeros((nf, 4, 4), dtype=complex)
-    V[:, :2, :2] = freqresp(weights.V2, f)
-    V[:, 2:, 2:] = freqresp(weights.V1, f)
-    CI = np.concatenate([frf.controller, np.broadcast_to(np.eye(2), (nf, 2, 2))], axis=2)
-    B = CI @ V @ np.conj(np.swapaxes(Ne, 1, 2))  # (nf, 2, 2)
+    V = np.zeros((nf, 2 * n, 2 * n), dtype=complex)
+    V[:, :n, :n] = freqresp(weights.V2, f)
+    V[:, n:, n:] = freqresp(weights.V1, f)
+    CI = np.concatenate([frf.controller, np.broadcast_to(np.eye(n), (nf, n, n))], axis=2)
+    B = CI @ V @ np.conj(np.swapaxes(Ne, 1, 2))  # (nf, n, n)
     NoDo = frf.T_r1 @ B
-    K = np.einsum("kjm,ab->kmajb", B, np.eye(4)).reshape(nf, 8, 8)
+    K = np.einsum("kjm,ab->kmajb", B, np.eye(2 * n)).reshape(nf, 2 * n * n, 2 * n * n)
     cov = K @ frf.T_r1_cov @ np.conj(np.swapaxes(K, 1, 2))
-    var = np.real(np.diagonal(cov, axis1=1, axis2=2)).reshape(nf, 4, 2, order="F")
+    var = np.real(np.diagonal(cov, axis1=1, axis2=2)).reshape(nf, 2 * n, n, order="F")
     return CoprimeFactorFRF(f=f, lines=frf.lines, NoDo=NoDo, cov=cov, var=var, dof=frf.dof,
                             T=frf.T)
 
@@ -431,7 +434,7 @@ def true_coprime_factors(P_frf: np.ndarray, f: np.ndarray, lcf: CoinnerLCF,
     Parameters
     ----------
     P_frf : numpy.ndarray
-        ``(nf, 2, 2)`` plant response (a model, or the truth in tests).
+        ``(nf, n, n)`` plant response (a model, or the truth in tests).
     f : numpy.ndarray
         ``(nf,)`` frequencies [Hz].
     lcf : CoinnerLCF
@@ -442,9 +445,8 @@ def true_coprime_factors(P_frf: np.ndarray, f: np.ndarray, lcf: CoinnerLCF,
     Returns
     -------
     numpy.ndarray
-        ``(nf, 4, 2)`` coprime factors ``[N; D]``.
+        ``(nf, 2n, n)`` coprime factors ``[N; D]``.
     """
-    nf = f.size
     Q = freqresp(lcf.De, f) + freqresp(lcf.Ne2, f) @ np.linalg.solve(freqresp(weights.V2, f), P_frf)
     D = np.linalg.inv(Q)
-    return np.concatenate([P_frf @ D, D], axis=1).reshape(nf, 4, 2)
+    return np.concatenate([P_frf @ D, D], axis=1)

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rcrid_nodes.errors import ParameterError
+
 __all__ = [
     "MODEL_DEGREES",
     "LocalModels",
@@ -54,7 +56,7 @@ def interval_windows(n: int, R: int) -> np.ndarray:
     ``2 R`` distinct lines (``n >= 2 R`` required).
     """
     if n < 2 * R:
-        raise ValueError(f"interval_windows: need at least {2 * R} lines, got {n}")
+        raise ParameterError(f"interval_windows: need at least {2 * R} lines, got {n}")
     start = np.clip(np.arange(n - 1) - R + 1, 0, n - 2 * R)
     return start[:, None] + np.arange(2 * R)[None, :]
 
@@ -62,7 +64,7 @@ def interval_windows(n: int, R: int) -> np.ndarray:
 def _loo_windows(n: int, R: int) -> np.ndarray:
     """Indices ``(n, 2 R)`` of the ``2 R`` nearest lines of each line, the line itself left out."""
     if n < 2 * R + 1:
-        raise ValueError(f"cross_validate: need at least {2 * R + 1} lines, got {n}")
+        raise ParameterError(f"cross_validate: need at least {2 * R + 1} lines, got {n}")
     start = np.clip(np.arange(n) - R, 0, n - 2 * R - 1)
     full = start[:, None] + np.arange(2 * R + 1)[None, :]  # 2R + 1 lines containing j
     keep = full != np.arange(n)[:, None]

@@ -14,15 +14,80 @@ import numpy as np
 if TYPE_CHECKING:  # python-control takes ~2 s to import (it loads matplotlib): nodes that
     import control  # only need the constants below (recorder, excitation) do not pay it
 
-#: Sample time of the rig [s] (fs = 2.5 kHz).
-TS: float = 4e-4
-#: Sample frequency [Hz].
-FS: float = 1.0 / TS
-#: Sample time in integer nanoseconds (stamps are exact multiples of it).
+#: Sample time of the simulated wafer stage [s] (fs = 2.5 kHz): only the default of the
+#: builders (``cexp()``, ``default_weights()``, plans without ``sample_time``). The sample
+#: time of data travels with it (``Plan.sample_time``, every system's ``dt``).
+DEFAULT_SAMPLE_TIME: float = 4e-4
+#: Shortest accepted sample time [s] (40 kHz).
+MIN_SAMPLE_TIME: float = 25e-6
+#: Longest accepted sample time [s] (10 Hz).
+MAX_SAMPLE_TIME: float = 0.1
+#: Relative difference above which two sample times (plan, controller, weights) disagree.
+SAMPLE_TIME_RTOL: float = 1e-9
+
+# Deprecated aliases of the default, for modules that still assume the 2.5 kHz rig.
+TS: float = DEFAULT_SAMPLE_TIME
+FS: float = 1.0 / DEFAULT_SAMPLE_TIME
 TS_NS: int = 400_000
 
 
-def unit_circle(f_hz: np.ndarray, dt: float = TS) -> np.ndarray:
+def sample_time_ns(dt: float) -> int:
+    """The sample time ``dt`` [s] in integer nanoseconds (stamps are multiples of it)."""
+    return int(round(float(dt) * 1e9))
+
+
+def check_sample_time(value: object, where: str = "sample_time") -> float:
+    """A valid sample time [s]: a number in [25 us, 100 ms] that is whole nanoseconds.
+
+    Parameters
+    ----------
+    value : object
+        Candidate sample time in seconds.
+    where : str
+        What it is (named in the message).
+
+    Returns
+    -------
+    float
+        ``value`` as a float.
+
+    Raises
+    ------
+    rcrid_nodes.errors.SampleTimeError
+        Not a finite number, outside [:data:`MIN_SAMPLE_TIME`, :data:`MAX_SAMPLE_TIME`], or
+        not an integer number of nanoseconds (ROS stamps ``k * Ts`` must be exact).
+    """
+    from rcrid_nodes.errors import SampleTimeError
+
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise SampleTimeError(f"{where}: must be a number of seconds, got {value!r:.80}")
+    dt = float(value)
+    if not (np.isfinite(dt) and MIN_SAMPLE_TIME <= dt <= MAX_SAMPLE_TIME):
+        raise SampleTimeError(f"{where}: must be in [{MIN_SAMPLE_TIME:g}, {MAX_SAMPLE_TIME:g}] s "
+                              f"(40 kHz to 10 Hz), got {dt!r}")
+    if abs(dt * 1e9 - sample_time_ns(dt)) > 1e-6:
+        raise SampleTimeError(f"{where}: must be a whole number of nanoseconds, got {dt!r} s")
+    return dt
+
+
+def check_same_sample_time(a: float, what_a: str, b: float, what_b: str) -> None:
+    """Raise unless two sample times agree (relative difference at most 1e-9).
+
+    Raises
+    ------
+    rcrid_nodes.errors.SampleTimeMismatchError
+        Naming both values and what they belong to.
+    """
+    from rcrid_nodes.errors import SampleTimeMismatchError
+
+    a, b = float(a), float(b)
+    if not abs(a - b) <= SAMPLE_TIME_RTOL * max(abs(a), abs(b)):
+        raise SampleTimeMismatchError(
+            f"sample times disagree: {what_a} has {a!r} s ({1 / a:g} Hz), {what_b} has "
+            f"{b!r} s ({1 / b:g} Hz); plan, controller and weights need one sample time")
+
+
+def unit_circle(f_hz: np.ndarray, dt: float = DEFAULT_SAMPLE_TIME) -> np.ndarray:
     """Return ``z = exp(j 2 pi f dt)`` for frequencies ``f_hz`` in Hz."""
     return np.exp(2j * np.pi * np.asarray(f_hz, dtype=float) * dt)
 
@@ -51,7 +116,7 @@ def freqresp(sys: control.StateSpace | control.TransferFunction, f_hz: np.ndarra
     Examples
     --------
     >>> import control
-    >>> g = control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], TS)
+    >>> g = control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]], DEFAULT_SAMPLE_TIME)
     >>> freqresp(g, [0.0]).shape
     (1, 1, 1)
 
@@ -60,7 +125,9 @@ def freqresp(sys: control.StateSpace | control.TransferFunction, f_hz: np.ndarra
 
     f = np.atleast_1d(np.asarray(f_hz, dtype=float))
     if not control.isdtime(sys, strict=True):
-        raise ValueError("freqresp: system must be discrete-time with a numeric dt")
+        from rcrid_nodes.errors import SampleTimeError
+
+        raise SampleTimeError("freqresp: system must be discrete-time with a numeric dt")
     dt = float(sys.dt)
     z = unit_circle(f, dt)
     if isinstance(sys, control.TransferFunction):
@@ -74,17 +141,20 @@ def freqresp(sys: control.StateSpace | control.TransferFunction, f_hz: np.ndarra
     return C @ X + D
 
 
-def stamp_to_index(sec: np.ndarray, nanosec: np.ndarray) -> np.ndarray:
-    """Sample index ``k`` from ROS stamps; raise if a stamp is not a multiple of Ts."""
+def stamp_to_index(sec: np.ndarray, nanosec: np.ndarray, dt: float = DEFAULT_SAMPLE_TIME) -> np.ndarray:
+    """Sample index ``k`` from ROS stamps ``k * dt``; raise if a stamp is not a multiple of dt."""
+    from rcrid_nodes.errors import SampleIndexError
+
+    step = sample_time_ns(dt)
     ns = np.asarray(sec, dtype=np.int64) * 1_000_000_000 + np.asarray(nanosec, dtype=np.int64)
-    k, rem = np.divmod(ns, TS_NS)
+    k, rem = np.divmod(ns, step)
     if np.any(rem != 0):
         bad = int(np.flatnonzero(rem != 0)[0])
-        raise ValueError(f"stamp {int(ns[bad])} ns is not a multiple of Ts = {TS_NS} ns")
+        raise SampleIndexError(f"stamp {int(ns[bad])} ns is not a multiple of Ts = {step} ns")
     return k
 
 
-def index_to_stamp(k: int) -> tuple[int, int]:
-    """ROS stamp ``(sec, nanosec)`` of sample ``k`` (exact integer arithmetic)."""
-    ns = int(k) * TS_NS
+def index_to_stamp(k: int, dt: float = DEFAULT_SAMPLE_TIME) -> tuple[int, int]:
+    """ROS stamp ``(sec, nanosec)`` of sample ``k`` at sample time ``dt`` (exact integers)."""
+    ns = int(k) * sample_time_ns(dt)
     return ns // 1_000_000_000, ns % 1_000_000_000

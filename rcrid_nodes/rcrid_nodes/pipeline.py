@@ -30,8 +30,8 @@ from typing import Any
 import numpy as np
 
 from rcrid_nodes.config_io import MAX_CONFIG_BYTES, load_yaml_file, short_repr
-from rcrid_nodes.errors import RcridError
-from rcrid_nodes.lti import TS, freqresp
+from rcrid_nodes.errors import DimensionMismatchError, RcridError
+from rcrid_nodes.lti import check_same_sample_time, freqresp
 
 #: Progress callback: ``progress(stage, fraction_done)`` with ``fraction_done`` in [0, 1].
 Progress = Callable[[str, float], None]
@@ -130,8 +130,9 @@ class PipelineConfig:
     ----------
     order : int
         McMillan degree ``n`` of ``P^`` (paper: 8).
-    rigid_body_poles : int
-        Integrating poles the model must hold (double integrator per axis).
+    rigid_body_poles : int or None
+        Integrating poles the model must hold; ``None``: ``2 n`` for ``n`` axes (a double
+        integrator per axis).
     n_starts, lawson_iterations : int
         Fit effort: subspace starts and Lawson reweighting steps towards the H-inf norm.
     confidence : float
@@ -148,11 +149,12 @@ class PipelineConfig:
     bounds_max_points : int
         Cap on the refined grid.
     f_bounds_min, f_bounds_max : float
-        Range of that grid [Hz].
+        Range of that grid [Hz]; ``f_bounds_max`` below the data's Nyquist frequency
+        ``1 / (2 Ts)`` (checked by :func:`identify`), ``None``: Nyquist minus 1 Hz.
     """
 
     order: int = 8
-    rigid_body_poles: int = 4
+    rigid_body_poles: int | None = None
     n_starts: int = 3
     lawson_iterations: int = 10
     confidence: float = 0.95
@@ -161,7 +163,7 @@ class PipelineConfig:
     bounds_rtol: float = 0.01
     bounds_max_points: int = 40_000
     f_bounds_min: float = 0.5
-    f_bounds_max: float = 1249.0
+    f_bounds_max: float | None = None
 
     def __post_init__(self) -> None:
         def bad(key: str, msg: str) -> None:
@@ -171,12 +173,16 @@ class PipelineConfig:
                             ("lawson_iterations", 0, 200), ("n_bound_frequencies", 2, 100_000),
                             ("bounds_max_points", 2, 1_000_000)):
             v = getattr(self, key)
+            if v is None and key == "rigid_body_poles":
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 bad(key, f"must be an integer, got {short_repr(v)}")
             if not lo <= v <= hi:
                 bad(key, f"must be in [{lo}, {hi}], got {short_repr(v)}")
         for key in ("confidence", "f_bounds_min", "f_bounds_max", "bounds_rtol"):
             v = getattr(self, key)
+            if v is None and key == "f_bounds_max":
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not -math.inf < v < math.inf:
                 bad(key, f"must be a finite number, got {short_repr(v)}")
         if not 0.0 < self.confidence < 1.0:
@@ -186,14 +192,38 @@ class PipelineConfig:
         if self.bounds_max_points < self.n_bound_frequencies:
             bad("bounds_max_points", f"must be at least n_bound_frequencies = "
                 f"{self.n_bound_frequencies}, got {self.bounds_max_points}")
-        if not 0.0 < self.f_bounds_min < self.f_bounds_max < 0.5 / TS:
+        if not 0.0 < self.f_bounds_min < (math.inf if self.f_bounds_max is None
+                                          else self.f_bounds_max):
             bad("f_bounds_min/f_bounds_max",
-                f"need 0 < f_bounds_min < f_bounds_max < {0.5 / TS:g} Hz, got "
+                f"need 0 < f_bounds_min < f_bounds_max, got "
                 f"{self.f_bounds_min}, {self.f_bounds_max}")
-        if self.order < self.rigid_body_poles:
+        if self.rigid_body_poles is not None and self.order < self.rigid_body_poles:
             bad("order", f"{self.order} is below rigid_body_poles = {self.rigid_body_poles}")
         if self.weights_file is not None and not isinstance(self.weights_file, str):
             bad("weights_file", f"must be a path string, got {short_repr(self.weights_file)}")
+
+    def rigid_body_poles_for(self, n_axes: int) -> int:
+        """``rigid_body_poles``, or ``2 n`` (a double integrator per axis) when not set."""
+        return 2 * n_axes if self.rigid_body_poles is None else int(self.rigid_body_poles)
+
+    def f_bounds_max_for(self, sample_time: float) -> float:
+        """``f_bounds_max``, checked below the Nyquist frequency of ``sample_time``.
+
+        ``None`` gives Nyquist minus 1 Hz (1249 Hz at 2.5 kHz).
+
+        Raises
+        ------
+        PipelineError
+            ``f_bounds_max`` (or ``f_bounds_min``) is not below the Nyquist frequency.
+        """
+        nyq = 0.5 / float(sample_time)
+        f_max = nyq - 1.0 if self.f_bounds_max is None else float(self.f_bounds_max)
+        if not self.f_bounds_min < f_max < nyq:
+            raise PipelineError(
+                f"pipeline config: f_bounds_min/f_bounds_max: need f_bounds_min < f_bounds_max "
+                f"< {nyq:g} Hz (the Nyquist frequency of the data, Ts = {sample_time:g} s), "
+                f"got {self.f_bounds_min}, {f_max}")
+        return f_max
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PipelineConfig:
@@ -359,6 +389,7 @@ def identify_nominal(
             raise PipelineError(
                 f"identify: {r.source} was recorded with a different controller than "
                 f"{records[0].source}; a model set is defined for one Cexp")
+    n_axes, dt = _axes_and_sample_time(records)
     id_records = [r for r in records if r.plan.by_purpose("identification")]
     if len(id_records) != 1:
         where = ", ".join(r.source for r in id_records) or "none of the records"
@@ -380,7 +411,9 @@ def identify_nominal(
     # 1. weights and factorizations of Cexp
     t0 = time.perf_counter()
     report("factorizations", 0.0)
-    weights = Weights.from_yaml(cfg.weights_file) if cfg.weights_file else default_weights()
+    weights = (Weights.from_yaml(cfg.weights_file, n_axes=n_axes, sample_time=dt)
+               if cfg.weights_file else default_weights(n_axes, dt))
+    check_same_sample_time(weights.dt, "the weights", dt, "the plan")
     lcf = coinner_lcf(C, weights)
     ncf = weighted_normalized_rcf(C, weights)
     timings["factorizations"] = time.perf_counter() - t0
@@ -397,7 +430,8 @@ def identify_nominal(
     t0 = time.perf_counter()
     report("fit", 0.1)
     fit = fit_control_relevant(cf_id, lcf, weights, C, n=cfg.order,
-                               rigid_body_poles=cfg.rigid_body_poles, n_starts=cfg.n_starts,
+                               rigid_body_poles=cfg.rigid_body_poles_for(n_axes),
+                               n_starts=cfg.n_starts,
                                lawson_iterations=cfg.lawson_iterations)
     timings["fit"] = time.perf_counter() - t0
     _NOMINAL_CACHE[key] = (weights, lcf, ncf, frf_id, cf_id, fit)
@@ -406,6 +440,33 @@ def identify_nominal(
     return NominalModel(controller=C, weights=weights, lcf=lcf, ncf=ncf, frf=frf_id,
                         factors=cf_id, fit=fit, record=rec_id, records=tuple(records),
                         left_out=left_out, timings=timings)
+
+
+def _axes_and_sample_time(records: Sequence[Any]) -> tuple[int, float]:
+    """Number of axes and sample time shared by every record's plan, data and controller.
+
+    Raises
+    ------
+    rcrid_nodes.errors.SampleTimeMismatchError
+        A plan and the controller (or two plans) have different sample times.
+    rcrid_nodes.errors.DimensionMismatchError
+        A plan, its data or the controller have a different number of axes.
+    """
+    first = records[0]
+    n, dt = first.plan.n_axes, float(first.plan.sample_time)
+    for r in records:
+        check_same_sample_time(float(r.plan.sample_time), f"the plan of {r.source}", dt,
+                               f"the plan of {first.source}")
+        check_same_sample_time(float(r.controller.dt), f"the controller of {r.source}",
+                               float(r.plan.sample_time), f"the plan of {r.source}")
+        sizes = {"plan": r.plan.n_axes, "controller": int(r.controller.ninputs),
+                 "y": int(np.shape(r.y)[1]), "u": int(np.shape(r.u)[1])}
+        if set(sizes.values()) != {n}:
+            raise DimensionMismatchError(
+                f"identify: {r.source}: numbers of axes disagree: "
+                + ", ".join(f"{k} {v}" for k, v in sizes.items())
+                + f" (the first plan has {n}: {list(first.plan.axes)})")
+    return n, dt
 
 
 #: Steps 1-3 of the last few identifications in this process, by the content of their
@@ -537,7 +598,8 @@ def identify(
     #    envelopes, on every interval between them (the grid is refined until the
     #    envelopes are within bounds_rtol of the line values where the set is informative)
     report("gain bounds", 0.85)
-    f0 = np.geomspace(cfg.f_bounds_min, cfg.f_bounds_max, cfg.n_bound_frequencies)
+    dt = float(rec_id.plan.sample_time)
+    f0 = np.geomspace(cfg.f_bounds_min, cfg.f_bounds_max_for(dt), cfg.n_bound_frequencies)
     msb = model_set_bounds(fit.N_hat, fit.D_hat, ncf.Nc, ncf.Dc, gam.gamma, f0,
                            rtol=cfg.bounds_rtol, max_points=cfg.bounds_max_points)
     f, elem, sv = msb.f_hz, msb.points.elementwise, msb.points.singular_values
@@ -588,7 +650,9 @@ def identify(
     summary: dict[str, Any] = {
         "plan": rec_id.plan.name,
         "sources": [str(r.source) for r in nominal.records],
-        "sample_time": TS,
+        "sample_time": dt,
+        "n_axes": int(rec_id.plan.n_axes),
+        "axes": list(rec_id.plan.axes),
         "order": int(fit.order),
         "n_lines": int(fit.n_lines),
         "identification_experiments": list(frf_id.experiments),

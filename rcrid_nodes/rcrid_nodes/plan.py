@@ -1,7 +1,7 @@
 """Experiment plans and periodic random-phase multisine excitation.
 
 A plan lists the closed-loop experiments of a run (BRIEF section 5, paper Section V):
-identification experiments that make the full 2 x 2 closed-loop response identifiable
+identification experiments that make the full n x n closed-loop response identifiable
 (one experiment per input channel, or orthogonal multisines that share phases and
 differ by a Hadamard sign pattern), and validation experiments on other frequency lines
 and other operating conditions, used to quantify the uncertainty bound gamma.
@@ -10,6 +10,11 @@ Experiments run back to back on one global sample counter ``k``; experiment ``e`
 occupies samples ``start_sample <= k < start_sample + n_samples`` with
 ``n_samples = (transient_periods + periods) * period_samples``.
 
+A plan names its axes (``axes``, default ``[x, y]``; ``n`` = their number, 1 to 8) and its
+sample time (``sample_time``, default :data:`rcrid_nodes.lti.DEFAULT_SAMPLE_TIME`, 25 us to
+100 ms); the reference channels are ``r2_<axis>`` for every axis, then ``r1_<axis>``
+(``r = [r2; r1]``, docs/any_stage.md).
+
 The YAML format is documented in ``docs/design.md`` and in ``config/default_plan.yaml``.
 """
 
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,17 +32,29 @@ import numpy as np
 
 from rcrid_nodes.config_io import MAX_CONFIG_BYTES, load_yaml_file, parse_json_text, short_repr
 from rcrid_nodes.errors import PlausibilityWarning, RcridError
-from rcrid_nodes.lti import FS, TS
+from rcrid_nodes.lti import DEFAULT_SAMPLE_TIME, check_sample_time
 
-#: Reference channels in the order of ``r = [r2; r1]`` (columns of the signal arrays).
-CHANNELS: tuple[str, ...] = ("r2_x", "r2_y", "r1_x", "r1_y")
+#: Axes of a plan without ``axes`` (the 2-axis wafer stage).
+DEFAULT_AXES: tuple[str, ...] = ("x", "y")
+#: Most axes a plan may name.
+MAX_AXES = 8
+_AXIS_NAME = re.compile(r"[A-Za-z0-9_]+")
+
+
+def channels_of(axes: tuple[str, ...]) -> tuple[str, ...]:
+    """Reference channels of ``axes`` in the order of ``r = [r2; r1]``: ``r2_<axis>``, then ``r1_<axis>``."""
+    return tuple(f"r2_{a}" for a in axes) + tuple(f"r1_{a}" for a in axes)
+
+
+#: Reference channels of the default axes, in the order of ``r = [r2; r1]``.
+CHANNELS: tuple[str, ...] = channels_of(DEFAULT_AXES)
 #: Purposes an experiment can have.
 PURPOSES: tuple[str, ...] = ("identification", "validation")
 #: Frequency-grid types: every line, a log-spaced subset, the odd lines of the period, or
 #: bands with their own line step (zoom multisines, e.g. a designed validation).
 GRID_TYPES: tuple[str, ...] = ("all", "log", "odd", "bands")
 
-_PLAN_KEYS = {"name", "description", "sample_time", "period_samples", "experiments",
+_PLAN_KEYS = {"name", "description", "sample_time", "axes", "period_samples", "experiments",
               "validation_conditions"}
 _EXPERIMENT_KEYS = {
     "name", "purpose", "condition", "excite", "signs", "period_samples", "grid",
@@ -48,10 +66,10 @@ _GRID_KEYS = {"type", "f_min", "f_max", "n", "bands", "avoid_period_samples"}
 _BAND_KEYS = {"f_min", "f_max", "every", "offset"}
 _AMPLITUDE_KEYS = {"type", "rms", "points"}
 
-#: Longest run a plan may describe [samples]: one hour at 2.5 kHz. The excitation node
-#: precomputes the whole reference signal (32 bytes per sample: 288 MB at the cap) and
-#: ``rcrid analyze`` is benchmarked up to 60 minutes of data (issue 10, item 8).
-MAX_PLAN_SAMPLES = 3600 * int(FS)
+#: Longest run a plan may describe [samples] (one hour at 2.5 kHz, 15 min at 10 kHz). The
+#: excitation node precomputes the whole reference signal (16 n bytes per sample: 288 MB
+#: at the cap for 2 axes) and ``rcrid analyze`` is benchmarked up to 9 million samples.
+MAX_PLAN_SAMPLES = 9_000_000
 #: Most excited frequency lines over all experiments of a plan (the resolved plan JSON
 #: lists every line; the default plan has 10 340).
 MAX_PLAN_LINES = 200_000
@@ -110,7 +128,8 @@ def _check_keys(d: Any, allowed: set[str], where: str) -> None:
     _require(not unknown, where, f"unknown keys {short_repr(unknown)}; allowed: {sorted(allowed)}")
 
 
-def grid_lines(grid: dict[str, Any], period_samples: int, sample_time: float = TS) -> np.ndarray:
+def grid_lines(grid: dict[str, Any], period_samples: int,
+               sample_time: float = DEFAULT_SAMPLE_TIME) -> np.ndarray:
     """Harmonic indices of the excited DFT bins of one period.
 
     Parameters
@@ -190,7 +209,7 @@ class Experiment:
     name, purpose, condition : str
         Identifier, ``identification`` or ``validation``, operating-condition name.
     excite : tuple of str
-        Excited channels among :data:`CHANNELS`.
+        Excited channels among :attr:`channels` (``r2_<axis>``, ``r1_<axis>``).
     signs : tuple of float
         Sign (or gain) per excited channel; rows of a Hadamard matrix for orthogonal
         multisines that share the same ``seed``.
@@ -201,6 +220,10 @@ class Experiment:
         Frequency-grid and amplitude-spectrum specifications (see module docs).
     lines : tuple of int
         Excited harmonic indices of the period.
+    sample_time : float
+        Sample time of the plan [s].
+    axes : tuple of str
+        Axes of the plan (``n = len(axes)``).
 
     """
 
@@ -217,6 +240,13 @@ class Experiment:
     seed: int
     start_sample: int
     lines: tuple[int, ...]
+    sample_time: float = DEFAULT_SAMPLE_TIME
+    axes: tuple[str, ...] = DEFAULT_AXES
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        """Reference channels ``r2_<axis>..., r1_<axis>...`` (columns of the signal)."""
+        return channels_of(self.axes)
 
     @property
     def n_samples(self) -> int:
@@ -236,12 +266,12 @@ class Experiment:
     @property
     def frequencies(self) -> np.ndarray:
         """Excited frequencies in Hz."""
-        return np.asarray(self.lines, dtype=float) / (self.period_samples * TS)
+        return np.asarray(self.lines, dtype=float) / (self.period_samples * self.sample_time)
 
     @property
     def channel_indices(self) -> tuple[int, ...]:
-        """Column index in ``[r2_x, r2_y, r1_x, r1_y]`` of each excited channel."""
-        return tuple(CHANNELS.index(c) for c in self.excite)
+        """Column index in :attr:`channels` (``r = [r2; r1]``) of each excited channel."""
+        return tuple(self.channels.index(c) for c in self.excite)
 
     def line_amplitudes(self) -> np.ndarray:
         """Amplitude of each sinusoid (engineering units of the channel) per line."""
@@ -255,7 +285,7 @@ class Experiment:
 
     def phases(self, channel: str) -> np.ndarray:
         """Random phases of ``channel`` per line: ``default_rng([seed, channel index])``."""
-        rng = np.random.default_rng([self.seed, CHANNELS.index(channel)])
+        rng = np.random.default_rng([self.seed, self.channels.index(channel)])
         return rng.uniform(0.0, 2.0 * np.pi, size=len(self.lines))
 
     def to_dict(self) -> dict[str, Any]:
@@ -282,6 +312,18 @@ class Plan:
     #: Operating conditions a designed validation stage covers (``rcrid run``,
     #: ``rcrid design-validation``); empty: those of the plan's validation experiments.
     validation_conditions: tuple[str, ...] = ()
+    #: Axes of the stage (``n = len(axes)``); channels ``r2_<axis>``, then ``r1_<axis>``.
+    axes: tuple[str, ...] = DEFAULT_AXES
+
+    @property
+    def n_axes(self) -> int:
+        """Number of axes ``n`` (``C`` is ``n x n``, the plan signal has ``2 n`` columns)."""
+        return len(self.axes)
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        """Reference channels ``r2_<axis>..., r1_<axis>...`` (``r = [r2; r1]``)."""
+        return channels_of(self.axes)
 
     @property
     def total_samples(self) -> int:
@@ -313,7 +355,8 @@ class Plan:
         """JSON-safe resolved plan (the ``/experiment/plan`` payload)."""
         return {
             "name": self.name, "description": self.description,
-            "sample_time": self.sample_time, "total_samples": self.total_samples,
+            "sample_time": self.sample_time, "axes": list(self.axes),
+            "total_samples": self.total_samples,
             "conditions": [[s, c] for s, c in self.conditions],
             "experiments": [e.to_dict() for e in self.experiments],
         } | ({"validation_conditions": list(self.validation_conditions)}
@@ -367,8 +410,13 @@ def plan_from_dict(d: dict[str, Any], default_name: str = "plan") -> Plan:
 
     """
     _check_keys(d, _PLAN_KEYS, "top level")
-    sample_time = _as_float(d.get("sample_time", TS), "sample_time", lo=0.0)
-    _require(abs(sample_time - TS) < 1e-15, "sample_time", f"must be {TS} s (2.5 kHz rig)")
+    sample_time = _as_float(d.get("sample_time", DEFAULT_SAMPLE_TIME), "sample_time", lo=0.0)
+    try:
+        check_sample_time(sample_time, "sample_time")
+    except RcridError as exc:
+        raise PlanError(f"plan: {exc}") from None
+    axes = _axes(d.get("axes", list(DEFAULT_AXES)))
+    channels = channels_of(axes)
     default_period = _as_int(d.get("period_samples", 2500), "period_samples", 4, 10**7)
     raw = d.get("experiments")
     _require(isinstance(raw, list) and len(raw) > 0, "experiments", "must be a non-empty list")
@@ -392,9 +440,10 @@ def plan_from_dict(d: dict[str, Any], default_name: str = "plan") -> Plan:
                  "must be a non-empty string")
         excite = e.get("excite")
         _require(isinstance(excite, list) and len(excite) > 0, f"{where}.excite",
-                 f"must be a non-empty list of channels from {CHANNELS}")
+                 f"must be a non-empty list of channels from {channels}")
         for c in excite:
-            _require(c in CHANNELS, f"{where}.excite", f"unknown channel {short_repr(c)}; valid: {CHANNELS}")
+            _require(c in channels, f"{where}.excite",
+                     f"unknown channel {short_repr(c)}; valid: {channels}")
         _require(len(set(excite)) == len(excite), f"{where}.excite", "channels must be distinct")
         signs = e.get("signs", [1.0] * len(excite))
         _require(isinstance(signs, list) and len(signs) == len(excite), f"{where}.signs",
@@ -468,7 +517,7 @@ def plan_from_dict(d: dict[str, Any], default_name: str = "plan") -> Plan:
             name=name, purpose=purpose, condition=condition, excite=tuple(excite), signs=signs,
             period_samples=period, grid=dict(grid), amplitude=dict(amplitude), periods=periods,
             transient_periods=transient, seed=seed, start_sample=start,
-            lines=tuple(int(k) for k in lines),
+            lines=tuple(int(k) for k in lines), sample_time=sample_time, axes=axes,
         )
         for key, value in (("start_sample", exp.start_sample), ("n_samples", exp.n_samples),
                            ("lines", list(exp.lines))):
@@ -487,7 +536,18 @@ def plan_from_dict(d: dict[str, Any], default_name: str = "plan") -> Plan:
              and len(set(vc)) == len(vc), "validation_conditions",
              "must be a list of distinct non-empty condition names")
     return Plan(name=name, sample_time=sample_time, experiments=tuple(experiments),
-                description=description, validation_conditions=tuple(vc))
+                description=description, validation_conditions=tuple(vc), axes=axes)
+
+
+def _axes(value: Any) -> tuple[str, ...]:
+    """The plan's ``axes``: 1 to :data:`MAX_AXES` distinct names of ``[A-Za-z0-9_]+``."""
+    _require(isinstance(value, list) and 1 <= len(value) <= MAX_AXES, "axes",
+             f"must be a list of 1 to {MAX_AXES} axis names, got {short_repr(value)}")
+    for a in value:
+        _require(isinstance(a, str) and _AXIS_NAME.fullmatch(a) is not None, "axes",
+                 f"axis name {short_repr(a)} must be a non-empty string of [A-Za-z0-9_]")
+    _require(len(set(value)) == len(value), "axes", f"names must be distinct, got {short_repr(value)}")
+    return tuple(value)
 
 
 def _warn_if_implausible(exp: Experiment, where: str) -> None:
@@ -552,21 +612,21 @@ def multisine_period(lines: np.ndarray, amplitudes: np.ndarray, phases: np.ndarr
 
 
 def excitation_signal(experiment: Experiment) -> np.ndarray:
-    """Reference signal of one experiment, shape ``(n_samples, 4)`` ``[r2_x r2_y r1_x r1_y]``.
+    """Reference signal of one experiment, shape ``(n_samples, 2 n)``, columns ``r = [r2; r1]``.
 
     Each excited channel is a periodic random-phase multisine on the experiment's lines
     with the experiment's amplitude spectrum, times its sign; other channels are zero.
     """
     e = experiment
-    out = np.zeros((e.n_samples, len(CHANNELS)))
+    out = np.zeros((e.n_samples, len(e.channels)))
     amps = e.line_amplitudes()
     reps = e.transient_periods + e.periods
     for channel, sign in zip(e.excite, e.signs, strict=True):
         one = multisine_period(np.asarray(e.lines), amps, e.phases(channel), e.period_samples)
-        out[:, CHANNELS.index(channel)] = sign * np.tile(one, reps)
+        out[:, e.channels.index(channel)] = sign * np.tile(one, reps)
     return out
 
 
 def plan_signal(plan: Plan) -> np.ndarray:
-    """Reference signal of the whole run, shape ``(total_samples, 4)``."""
+    """Reference signal of the whole run, shape ``(total_samples, 2 n)`` (``[r2; r1]``)."""
     return np.concatenate([excitation_signal(e) for e in plan.experiments], axis=0)

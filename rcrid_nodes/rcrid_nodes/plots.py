@@ -76,11 +76,11 @@ def plot_elementwise(
     f_hz : numpy.ndarray
         ``(nf,)`` frequencies of the bounds and the nominal model.
     alpha, beta : numpy.ndarray
-        ``(nf, 2, 2)`` elementwise bounds (Corollaries 11 and 15).
+        ``(nf, n, n)`` elementwise bounds (Corollaries 11 and 15).
     nominal : numpy.ndarray
-        ``(nf, 2, 2)`` nominal model response.
+        ``(nf, n, n)`` nominal model response.
     frf_f_hz, frf : numpy.ndarray, optional
-        Lines and ``(nl, 2, 2)`` nonparametric estimate.
+        Lines and ``(nl, n, n)`` nonparametric estimate.
     title : str
         Figure title.
     bounds_f_hz : numpy.ndarray, optional

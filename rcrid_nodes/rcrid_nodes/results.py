@@ -28,6 +28,8 @@ from typing import Any
 import control
 import numpy as np
 
+from rcrid_nodes.errors import RcridError
+
 FORMAT = "rcrid-results/1"
 #: Files a result consists of (plus every ``*.png``); others in the folder are carried over.
 RESULT_FILES = ("results.json", "results.npz", "summary.txt", "results.tmp.npz",
@@ -75,6 +77,10 @@ def from_jsonable(value: Any) -> Any:
 
 class ResultsFolderError(OSError):
     """A results folder cannot be replaced (it is not one); the message names it."""
+
+
+class ResultsFormatError(RcridError):
+    """A results folder is not in the format :meth:`Results.load` reads (named file and key)."""
 
 
 def _pid_alive(pid: int) -> bool:
@@ -268,12 +274,14 @@ class Results:
             raise FileNotFoundError(f"no results.json in {d} (not a results folder, or incomplete)")
         doc = json.loads(jpath.read_text())
         if doc.get("format") != FORMAT:
-            raise ValueError(f"{jpath}: unknown results format {doc.get('format')!r}, expected {FORMAT}")
+            raise ResultsFormatError(f"{jpath}: unknown results format {doc.get('format')!r}, "
+                                     f"expected {FORMAT}")
         with np.load(d / "results.npz") as npz:
             arrays = {k: npz[k] for k in npz.files}
         missing = sorted(set(doc["arrays"]) - set(arrays))
         if missing:
-            raise ValueError(f"{d / 'results.npz'}: arrays listed in results.json are missing: {missing}")
+            raise ResultsFormatError(f"{d / 'results.npz'}: arrays listed in results.json are "
+                                     f"missing: {missing}")
         return cls(summary=from_jsonable(doc["summary"]), arrays=arrays)
 
 

@@ -33,7 +33,7 @@ from rcrid_nodes.interline import (
     interval_windows,
     select_local_models,
 )
-from rcrid_nodes.lti import TS
+from rcrid_nodes.lti import DEFAULT_SAMPLE_TIME
 from rcrid_nodes.model_set import (
     ControllerMismatchError,
     ModelSetError,
@@ -689,7 +689,7 @@ def estimate_gamma(
     simultaneous: bool = False,
     controller_rtol: float = 1e-6,
     interline: InterlineOptions | None = InterlineOptions(),
-    sample_time: float = TS,
+    sample_time: float | None = None,
     resonances: Sequence[tuple[float, float]] = (),
 ) -> GammaResult:
     """Uncertainty bound gamma of the model set (13) from validation experiments ([16]).
@@ -715,8 +715,10 @@ def estimate_gamma(
     interline : InterlineOptions or None
         Local rational models between the lines (default); ``None``: lines only (the
         per-line bound, which says nothing between the lines).
-    sample_time : float
-        ``Ts`` of the data [s] (the angle of a line is ``2 pi f Ts``).
+    sample_time : float, optional
+        ``Ts`` of the data [s] (the angle of a line is ``2 pi f Ts``); ``None``: the ``dt``
+        of the first of ``controller, N_hat, D_hat, Nc, Dc`` that is a system, else
+        :data:`rcrid_nodes.lti.DEFAULT_SAMPLE_TIME`.
     resonances : sequence of (float, float)
         Known lightly damped poles ``(f_hz, half-power bandwidth_hz)`` of the closed loop
         (e.g. :func:`rcrid_nodes.validation_design.find_resonances` of the nominal model):
@@ -773,6 +775,10 @@ def estimate_gamma(
     """
     if not validation:
         raise ModelSetError("estimate_gamma: no validation records given")
+    if sample_time is None:
+        dts = [float(s.dt) for s in (controller, N_hat, D_hat, Nc, Dc)
+               if getattr(s, "dt", None) not in (None, True, False, 0)]
+        sample_time = dts[0] if dts else DEFAULT_SAMPLE_TIME
     total_lines = sum(np.size(v.f_hz) for v in validation)
     level = 1.0 - (1.0 - confidence) / total_lines if simultaneous else confidence
     pooled: dict[str, list] = {}

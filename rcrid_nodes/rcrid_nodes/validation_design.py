@@ -42,7 +42,7 @@ import control
 import numpy as np
 
 from rcrid_nodes.errors import RcridError
-from rcrid_nodes.lti import TS
+from rcrid_nodes.lti import DEFAULT_SAMPLE_TIME
 
 __all__ = [
     "DesignError",
@@ -170,6 +170,10 @@ class ValidationDesign:
         Length of the validation stage.
     notes : tuple of str
         What could not be met (e.g. a period capped by ``max_period_s``).
+    sample_time : float
+        Sample time of the designed experiments [s] (the model's ``dt``).
+    axes : tuple of str
+        Axes of the plan (those of the identification experiments).
     """
 
     experiments: tuple[dict, ...]
@@ -181,6 +185,8 @@ class ValidationDesign:
     transient_periods: int
     duration_s: float
     notes: tuple[str, ...] = field(default_factory=tuple)
+    sample_time: float = DEFAULT_SAMPLE_TIME
+    axes: tuple[str, ...] = ("x", "y")
 
     def plan_dict(self, name: str, description: str = "") -> dict[str, Any]:
         """The designed stage as a plan mapping (write it with ``yaml.safe_dump``)."""
@@ -188,7 +194,8 @@ class ValidationDesign:
             f"validation designed by rcrid: {self.n_lines} lines, period "
             f"{self.period_samples} samples ({self.line_spacing_hz:.4g} Hz), "
             f"{len(self.resonances)} resonances resolved"),
-            "sample_time": TS, "period_samples": self.period_samples,
+            "sample_time": self.sample_time, "axes": list(self.axes),
+            "period_samples": self.period_samples,
             "experiments": [dict(e) for e in self.experiments]}
 
 
@@ -457,4 +464,5 @@ def design_validation(
     return ValidationDesign(
         experiments=tuple(experiments), resonances=res, period_samples=period,
         line_spacing_hz=df, bands=tuple(bands), n_lines=n_lines, transient_periods=n_tr,
-        duration_s=duration, notes=tuple(notes))
+        duration_s=duration, notes=tuple(notes), sample_time=ts,
+        axes=tuple(getattr(ident[0], "axes", ("x", "y"))))
