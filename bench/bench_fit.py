@@ -112,7 +112,7 @@ def lm_vs_trf(repeats: int = REPEATS) -> None:
     from rcrid_nodes.fit import Structure, _CoprimeProblem, _starts, levenberg_marquardt
 
     cf, lcf, w, C = _data()
-    st = Structure(8, 4)
+    st = Structure(8, 4, 2)
     prob = _CoprimeProblem(cf, lcf, w, st)
     P_data = cf.NoDo[:, :2] @ np.linalg.inv(cf.NoDo[:, 2:])
     # the control-relevant line weight of fit_control_relevant's first start
@@ -131,7 +131,7 @@ def lm_vs_trf(repeats: int = REPEATS) -> None:
     print(f"{'start / optimizer':<44}{'min':>8} {'median':>8}{'cost':>14}{'Jacobians':>11}"
           f"{'residuals':>11}")
     ratios = []
-    for start, theta0 in _starts(P_data, cf.f, st, cr_w, 2):
+    for start, theta0 in _starts(P_data, cf.f, st, cr_w, 2, dt=float(C.dt)):
         print(start)
         rows = {}
         for name, fn in (

@@ -67,8 +67,9 @@ def main() -> None:
     lcf, rcf = fz.coinner_lcf(C, W), fz.weighted_normalized_rcf(C, W)
     idf = closed_loop_frf(rec)
     fit = fit_control_relevant(coprime_factor_frf(idf, lcf, W), lcf, W, C)
-    ls = fit_plain_ls(idf.plant, idf.f)
-    wls = fit_plain_ls(idf.plant, idf.f, line_weights=1.0 / plant_frf_sigma(idf))
+    ls = fit_plain_ls(idf.plant, idf.f, dt=float(C.dt))
+    wls = fit_plain_ls(idf.plant, idf.f, line_weights=1.0 / plant_frf_sigma(idf),
+                       dt=float(C.dt))
     conditions = sorted({e.condition for e in plan.experiments if e.purpose == "validation"})
     vals = []
     for cond in conditions:

@@ -57,8 +57,9 @@ def main() -> None:
     cf = coprime_factor_frf(frf, lcf, w)
     t_frf = time.perf_counter() - t0
     cr = fit_control_relevant(cf, lcf, w, C, n=8)
-    ls = fit_plain_ls(frf.plant, frf.f, n=8)
-    wls = fit_plain_ls(frf.plant, frf.f, n=8, line_weights=1.0 / plant_frf_sigma(frf))
+    ls = fit_plain_ls(frf.plant, frf.f, n=8, dt=float(C.dt))
+    wls = fit_plain_ls(frf.plant, frf.f, n=8, line_weights=1.0 / plant_frf_sigma(frf),
+                       dt=float(C.dt))
     T_true = _true_T(frf.f, frf.controller)
     rows = []
     rb = []

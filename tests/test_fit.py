@@ -48,6 +48,8 @@ from sim_plant.model import (
 
 PLAN = Path(__file__).resolve().parents[1] / "rcrid_nodes" / "config" / "default_plan.yaml"
 ID_PLAN = PLAN.with_name("identification_plan.yaml")
+#: Sample time of the simulated wafer stage, the data of these tests.
+TS = 4e-4
 FAST = {"n_starts": 1, "lawson_iterations": 2, "max_iter": 40}
 #: Criterion (10) of the default fit (3 starts, 10 Lawson steps) before the modal response,
 #: the Gram normal equations and the start deduplication (commit 76810e3), per data set:
@@ -184,7 +186,7 @@ def test_rigid_body_poles_are_exact_and_gains_match_truth(setup, fitted):
 def test_structure_holds_poles_for_any_parameter_and_odd_counts():
     rng = np.random.default_rng(3)
     for n, r in ((8, 4), (5, 3), (3, 0), (4, 4)):
-        st = Structure(n, r)
+        st = Structure(n, r, 2)
         A, B, C = st.unpack(rng.standard_normal(st.n_par))
         assert A.shape == (n, n) and B.shape == (n, 2) and C.shape == (2, n)
         ev = np.linalg.eigvals(A)
@@ -209,14 +211,15 @@ def test_analytic_jacobians_match_finite_differences(setup, measured):
     sel = np.arange(0, cf.f.size, 50)
     sub = CoprimeFactorFRF(f=cf.f[sel], lines=cf.lines[sel], NoDo=cf.NoDo[sel], cov=cf.cov[sel],
                            var=cf.var[sel], dof=cf.dof, T=cf.T[sel])
-    st = Structure(7, 4)
+    st = Structure(7, 4, 2)
     rng = np.random.default_rng(0)
     theta = rng.standard_normal(st.n_par)
     m = st.nf
     theta[: m * m] *= 0.3 / np.sqrt(m)  # flexible block well inside the unit circle
     theta[m * m:] *= 0.01
     for prob in (_CoprimeProblem(sub, lcf, w, st),
-                 _PlainProblem(frf.plant[sel], frf.f[sel], st, rng.uniform(0.5, 2, sel.size))):
+                 _PlainProblem(frf.plant[sel], frf.f[sel], st, rng.uniform(0.5, 2, sel.size),
+                               dt=TS)):
         Ja = prob.jacobian(theta)
         Jn = _fd_jacobian(prob.residual, theta)
         assert Ja.shape == Jn.shape == (prob.residual(theta).size, st.n_par)
@@ -226,7 +229,7 @@ def test_analytic_jacobians_match_finite_differences(setup, measured):
 def test_control_relevant_beats_plain_least_squares(setup, measured, fitted):
     C, w, _ = setup
     frf, _ = measured
-    plain = fit_plain_ls(frf.plant, frf.f, n=8, max_iter=60)
+    plain = fit_plain_ls(frf.plant, frf.f, n=8, max_iter=60, dt=TS)
     crit_cr = control_relevant_criterion(fitted.P_hat, frf.T, frf.f, C, w)
     crit_ls = control_relevant_criterion(plain.P_hat, frf.T, frf.f, C, w)
     assert crit_cr < crit_ls
@@ -241,7 +244,7 @@ def test_control_relevant_beats_plain_least_squares(setup, measured, fitted):
     Pt = true_plant_frf(frf.f)
     ratio = np.linalg.norm(frf.plant - Pt, axis=(1, 2)) / sig
     assert 0.3 < np.median(ratio) < 3  # sigma is the actual error level
-    wls = fit_plain_ls(frf.plant, frf.f, n=8, line_weights=1 / sig)
+    wls = fit_plain_ls(frf.plant, frf.f, n=8, line_weights=1 / sig, dt=TS)
     assert max(abs(closed_loop_poles(wls.P_hat, C))) < 1
     _rigid_body_checks(wls.P_hat)
     assert crit_cr < control_relevant_criterion(wls.P_hat, frf.T, frf.f, C, w)
@@ -253,9 +256,9 @@ def test_bad_fit_input(setup, measured):
     with pytest.raises(OrderTooLowError, match=r"n = 3 is below the 4 integrating"):
         fit_control_relevant(cf, lcf, w, C, n=3)
     with pytest.raises(OrderTooLowError, match=r"n = 1 is below the 2 integrating"):
-        fit_plain_ls(cf.NoDo[:, :2], cf.f, n=1, rigid_body_poles=2)
+        fit_plain_ls(cf.NoDo[:, :2], cf.f, n=1, rigid_body_poles=2, dt=TS)
     with pytest.raises(FitError, match="line_weights must be 1000"):
-        fit_plain_ls(cf.NoDo[:, :2], cf.f, n=8, line_weights=np.ones(3))
+        fit_plain_ls(cf.NoDo[:, :2], cf.f, n=8, line_weights=np.ones(3), dt=TS)
     bad = CoprimeFactorFRF(f=cf.f, lines=cf.lines, NoDo=np.where(np.arange(cf.f.size)[:, None, None]
                                                                  == 7, np.nan, cf.NoDo),
                            cov=cf.cov, var=cf.var, dof=cf.dof, T=cf.T)
@@ -283,14 +286,14 @@ def _per_line_rel(x, ref):
 
 def test_modal_response_equals_batched_solves(fitted):
     rng = np.random.default_rng(5)
-    z = unit_circle(np.concatenate([np.arange(1.0, 1001.0), np.linspace(190.0, 230.0, 801)]))
+    z = unit_circle(np.concatenate([np.arange(1.0, 1001.0), np.linspace(190.0, 230.0, 801)]), TS)
     cases = []
     for n, r in ((8, 4), (10, 4), (5, 3), (3, 0), (4, 4)):
-        st = Structure(n, r)
+        st = Structure(n, r, 2)
         theta = rng.standard_normal(st.n_par)
         theta[: st.nf ** 2] *= 0.9 / np.sqrt(max(st.nf, 1))
         cases.append((st, theta))
-    st8 = Structure(8, 4)
+    st8 = Structure(8, 4, 2)
     theta_fit = _theta_of(fitted.P_hat, st8)  # lightly damped poles, |z| ~ 0.995
     assert np.abs(np.linalg.eigvals(theta_fit[:16].reshape(4, 4))).max() > 0.99
     cases.append((st8, theta_fit))
@@ -303,13 +306,13 @@ def test_modal_response_equals_batched_solves(fitted):
             assert _per_line_rel(x, y) < 1e-12, (st, _per_line_rel(x, y))
     # and the response the fitted model's state space gives (python-control's freqresp)
     f = np.array([1.0, 10.0, 200.0, 1000.0])
-    np.testing.assert_allclose(np.moveaxis(_response(theta_fit, st8, unit_circle(f),
+    np.testing.assert_allclose(np.moveaxis(_response(theta_fit, st8, unit_circle(f, TS),
                                                      parts=False), -1, 0),
                                freqresp(fitted.P_hat, f), rtol=1e-11)
 
 
 def test_response_falls_back_to_solves_for_a_defective_flexible_block(monkeypatch):
-    st = Structure(8, 4)
+    st = Structure(8, 4, 2)
     rng = np.random.default_rng(8)
     # a Jordan block at 0.9 in A_f: the eigenvectors are parallel, the modal form fails
     A_f = np.array([[0.9, 1.0, 0.0, 0.0], [0.0, 0.9, 0.0, 0.0], [0.0, 0.0, 0.5, 0.3],
@@ -317,7 +320,7 @@ def test_response_falls_back_to_solves_for_a_defective_flexible_block(monkeypatc
     assert _modal(A_f) is None
     assert _modal(A_f + np.diag([0.0, 0.05, 0.0, 0.0])) is not None
     theta = st.pack(A_f, rng.standard_normal((8, 2)), rng.standard_normal((2, 8)))
-    z = unit_circle(np.arange(1.0, 1001.0))
+    z = unit_circle(np.arange(1.0, 1001.0), TS)
     for x, y in zip(_response(theta, st, z), _response_reference(theta, st, z), strict=True):
         assert _per_line_rel(x, y) < 1e-13
     # the fallback path for every matrix agrees with the modal path
@@ -346,11 +349,11 @@ def _weighted_problem(setup, measured, st, seed=1):
 
 def test_normal_equations_equal_those_of_the_explicit_jacobian(setup, measured, fitted):
     frf, _ = measured
-    st = Structure(8, 4)
+    st = Structure(8, 4, 2)
     theta_fit = _theta_of(fitted.P_hat, st)
     rng = np.random.default_rng(2)
     probs = [_weighted_problem(setup, measured, st),
-             _PlainProblem(frf.plant, frf.f, st, rng.uniform(0.5, 2.0, frf.f.size))]
+             _PlainProblem(frf.plant, frf.f, st, rng.uniform(0.5, 2.0, frf.f.size), dt=TS)]
     for prob in probs:
         for theta in (theta_fit, theta_fit * (1 + 0.01 * rng.standard_normal(theta_fit.size))):
             J = prob.jacobian(theta)
@@ -366,7 +369,7 @@ def test_normal_equations_equal_those_of_the_explicit_jacobian(setup, measured, 
 
 
 def test_jacobian_matches_finite_differences_at_the_fitted_model(setup, measured, fitted):
-    st = Structure(8, 4)
+    st = Structure(8, 4, 2)
     theta = _theta_of(fitted.P_hat, st)
     prob = _weighted_problem(setup, measured, st)
     J = prob.jacobian(theta)
@@ -382,10 +385,10 @@ def test_jacobian_matches_finite_differences_at_the_fitted_model(setup, measured
 
 
 def test_levenberg_marquardt_iterates_equal_with_normal_equations(setup, measured):
-    st = Structure(8, 4)
+    st = Structure(8, 4, 2)
     prob = _weighted_problem(setup, measured, st, seed=4)
     P_data = measured[1].NoDo[:, :2] @ np.linalg.inv(measured[1].NoDo[:, 2:])
-    (_, theta0), = _starts(P_data, measured[1].f, st, None, 1)
+    (_, theta0), = _starts(P_data, measured[1].f, st, None, 1, dt=TS)
     thJ, itJ = levenberg_marquardt(prob.residual, prob.jacobian, theta0, max_iter=6)
     thN, itN = levenberg_marquardt(prob.residual, None, theta0, max_iter=6,
                                    normal_equations=prob.normal_equations)
@@ -396,7 +399,7 @@ def test_levenberg_marquardt_iterates_equal_with_normal_equations(setup, measure
 
 
 def test_same_model_in_other_state_coordinates(setup, measured, fitted):
-    st = Structure(8, 4)
+    st = Structure(8, 4, 2)
     theta = _theta_of(fitted.P_hat, st)
     prob = _weighted_problem(setup, measured, st)
     A, B, C = st.unpack(theta)

@@ -113,7 +113,7 @@ def test_peak_search_finds_sharp_peak():
     f0, zeta = 333.3, 1e-4
     def fun(f):
         return 1.0 / np.abs(1 - (f / f0) ** 2 + 2j * zeta * f / f0)
-    r = peak_search(fun, n_base=200, rounds=8)
+    r = peak_search(fun, n_base=200, rounds=8, dt=4e-4)
     np.testing.assert_allclose(r.value, 1 / (2 * zeta * np.sqrt(1 - zeta**2)), rtol=1e-3)
 
 

@@ -7,17 +7,18 @@ The nominal model minimises the control-relevant criterion (9),
 Here it is evaluated at the measured lines from :class:`rcrid_nodes.frf.CoprimeFactorFRF`.
 
 Parametrization (numerically reliable at 2.5 kHz with ~1000 lines): ``P^`` is a discrete
-state-space system ``(A, B, C, 0)`` of order ``n`` (:class:`Structure`) with
+``p x p`` state-space system ``(A, B, C, 0)`` of order ``n`` (:class:`Structure`; ``p``
+axes, taken from the controller, ``dt`` from the controller's ``dt``) with
 ``A = blkdiag(A_rb, A_f)``. The rigid-body block ``A_rb`` is fixed: for the default
-``rigid_body_poles = 4`` two Jordan blocks ``[[1, 1], [0, 1]]``, the ZOH double
-integrator ``1 / (m s^2)`` of each axis up to a state scaling, so ``P^`` holds exactly four
-poles at ``z = 1`` for every parameter value, as the model of the paper's Section V-B
-"clearly encompasses the two rigid-body modes". ``A_f`` (``n - 4`` states, the flexible
-part) and all of ``B`` and ``C`` are free (its similarity redundancy is harmless for
-Levenberg-Marquardt), so no polynomial basis in ``z`` or ``s`` is ever formed. Without
-the fixed block a free order-8 fit of closed-loop data leaves the integrators out: the loop
-gain hides the plant below a few Hz, and the fit placed spurious resonances near 1.4 Hz
-with a finite DC gain there. ``D = 0`` is fixed: the rig has one
+``rigid_body_poles = 2 p`` (4 for the two-axis stage) one Jordan block ``[[1, 1], [0, 1]]``
+per axis, the ZOH double integrator ``1 / (m s^2)`` of that axis up to a state scaling, so
+``P^`` holds exactly ``2 p`` poles at ``z = 1`` for every parameter value, as the model of
+the paper's Section V-B "clearly encompasses the two rigid-body modes". ``A_f``
+(``n - 2 p`` states, the flexible part) and all of ``B`` and ``C`` are free (its similarity
+redundancy is harmless for Levenberg-Marquardt), so no polynomial basis in ``z`` or ``s`` is
+ever formed. Without the fixed block a free order-8 fit of closed-loop data leaves the
+integrators out: the loop gain hides the plant below a few Hz, and the fit placed spurious
+resonances near 1.4 Hz with a finite DC gain there. ``D = 0`` is fixed: the rig has one
 sample of computational delay plus the ZOH, so the true plant is strictly proper, and a
 strictly proper model keeps ``De~ + Ne~2 V2^-1 P^`` equal to ``De~`` at ``z = inf`` (well
 posed for every parameter value).
@@ -55,9 +56,10 @@ when ``V`` is ill-conditioned (:func:`_response`). The Gauss-Newton matrix ``J^T
 gradient ``J^T r`` come from per-line Gram matrices of the factors of ``J`` (its columns
 are Kronecker products of a left and a right factor) without writing ``J``
 (:func:`_normal_equations`). Arrays are kept frequency last so the elementwise algebra of
-2 x 2 blocks runs over contiguous lines. The values equal those of batched ``(n x n)``
-solves and the explicit Jacobian to rounding (``tests/test_fit.py``); the iterates are the
-same as before up to rounding, the fit about 6-8 times faster (``bench/bench_fit.py``).
+``p x p`` blocks runs over contiguous lines (closed-form inverses for ``p <= 2``). The values
+equal those of batched ``(n x n)`` solves and the explicit Jacobian to rounding
+(``tests/test_fit.py``); the iterates are the same as before up to rounding, the fit about
+6-8 times faster (``bench/bench_fit.py``).
 
 The baseline :func:`fit_plain_ls` uses the same parametrization, start and optimizer on
 the unweighted plant residual ``P_data - P^`` (no Lawson steps), with the flexible block
@@ -82,12 +84,15 @@ from rcrid_nodes.factorizations import (
     control_relevant_rcf,
 )
 from rcrid_nodes.frf import ClosedLoopFRF, CoprimeFactorFRF
-from rcrid_nodes.lti import TS, freqresp, unit_circle
+from rcrid_nodes.lti import freqresp, unit_circle
 from rcrid_nodes.weights import Weights
 
-#: Default number of integrating / unstable poles the model must be able to hold: two
-#: rigid-body (double-integrator) axes of the wafer stage.
+#: Integrating poles the model holds for the two rigid-body (double-integrator) axes of the
+#: wafer stage; the fits default to ``2 n`` for ``n`` axes (:func:`rigid_body_default`).
 RIGID_BODY_POLES = 4
+
+#: Relative difference above which two sample times (controller, factors, weights) disagree.
+SAMPLE_TIME_RTOL = 1e-9
 
 
 class FitError(RcridError):
@@ -98,6 +103,19 @@ class OrderTooLowError(FitError):
     """The requested McMillan degree cannot hold the integrating poles the data require."""
 
 
+class FitDimensionError(FitError):
+    """Data, controller, factors or weights are not square ``n x n`` of one ``n``."""
+
+
+class FitSampleTimeError(FitError):
+    """Controller, factors and weights of a fit carry different sample times."""
+
+
+def rigid_body_default(n_axes: int) -> int:
+    """Default rigid-body poles for ``n_axes`` axes: a double integrator per axis, ``2 n``."""
+    return 2 * int(n_axes)
+
+
 @dataclass(frozen=True)
 class FitResult:
     """Control-relevant nominal model ``P^ = N^ D^^-1`` and how it was obtained.
@@ -105,7 +123,8 @@ class FitResult:
     Attributes
     ----------
     P_hat : control.StateSpace
-        Model of McMillan degree ``order`` (2x2 discrete, ``D = 0``).
+        Model of McMillan degree ``order`` (``p x p`` discrete, the controller's ``dt``,
+        ``D = 0``).
     N_hat, D_hat : control.StateSpace
         Stable coprime factors of ``P^`` from (12).
     order : int
@@ -195,7 +214,7 @@ class Structure:
     ``A = blkdiag(A_rb, A_f)`` with the fixed rigid-body block ``A_rb`` (``r // 2`` Jordan
     blocks ``[[1, 1], [0, 1]]``, the ZOH double integrator of one axis up to a state scaling,
     and one ``[1]`` if ``r`` is odd) and the free ``(n - r) x (n - r)`` flexible block
-    ``A_f``; ``B`` (``n x 2``) and ``C`` (``2 x n``) are free, ``D = 0``. The parameter
+    ``A_f``; ``B`` (``n x p``) and ``C`` (``p x n``) are free, ``D = 0``. The parameter
     vector is ``theta = [vec A_f, vec B, vec C]`` (row-major).
 
     Attributes
@@ -203,11 +222,15 @@ class Structure:
     n : int
         McMillan degree of the model.
     r : int
-        Number of poles held exactly at ``z = 1`` (rigid-body poles).
+        Number of poles held exactly at ``z = 1`` (rigid-body poles; ``2 p`` for a double
+        integrator per axis).
+    p : int
+        Number of axes: ``P^`` is ``p x p``.
     """
 
     n: int
     r: int
+    p: int
 
     @property
     def nf(self) -> int:
@@ -217,7 +240,7 @@ class Structure:
     @property
     def n_par(self) -> int:
         """Number of real parameters."""
-        return self.nf * self.nf + 4 * self.n
+        return self.nf * self.nf + 2 * self.n * self.p
 
     def a_rb(self) -> np.ndarray:
         """The fixed ``r x r`` block: Jordan blocks of size 2 (one of size 1 if ``r`` odd)."""
@@ -228,12 +251,12 @@ class Structure:
 
     def unpack(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(A, B, C)`` of a parameter vector."""
-        n, r, nf = self.n, self.r, self.nf
+        n, r, nf, p = self.n, self.r, self.nf, self.p
         A = np.zeros((n, n))
         A[:r, :r] = self.a_rb()
         A[r:, r:] = theta[: nf * nf].reshape(nf, nf)
-        B = theta[nf * nf: nf * nf + 2 * n].reshape(n, 2)
-        C = theta[nf * nf + 2 * n:].reshape(2, n)
+        B = theta[nf * nf: nf * nf + n * p].reshape(n, p)
+        C = theta[nf * nf + n * p:].reshape(p, n)
         return A, B, C
 
     def pack(self, A_f: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -241,14 +264,15 @@ class Structure:
         return np.concatenate([np.asarray(A_f, float).ravel(), np.asarray(B, float).ravel(),
                                np.asarray(C, float).ravel()])
 
-    def c_rb(self, p: int = 2) -> np.ndarray:
+    def c_rb(self) -> np.ndarray:
         """Output map of the rigid-body block used at initialisation (``p x r``).
 
-        Jordan block ``i`` feeds output ``i mod p`` through its first state. For ``r = 4``
-        and ``B_rb`` free this realises every ``R2 / (z - 1)^2 + R1 / (z - 1)`` (real
-        2x2 ``R1``, ``R2``): block ``i`` gives ``y_i = b_i1^T u / (z - 1) + b_i2^T u /
-        (z - 1)^2``.
+        Jordan block ``i`` feeds output ``i mod p`` through its first state. For
+        ``r = 2 p`` and ``B_rb`` free this realises every ``R2 / (z - 1)^2 + R1 / (z - 1)``
+        (real ``p x p`` ``R1``, ``R2``): block ``i`` gives ``y_i = b_i1^T u / (z - 1) +
+        b_i2^T u / (z - 1)^2``.
         """
+        p = self.p
         Cr = np.zeros((p, self.r))
         for i in range(self.r // 2):
             Cr[i % p, 2 * i] = 1.0
@@ -265,22 +289,23 @@ EIG_COND_MAX = 1e6
 
 # Layout: the evaluation below keeps the frequency index LAST, ``(rows, cols, nf)``, so
 # every elementwise operation runs over contiguous length-``nf`` inner loops (numpy's
-# batched ``matmul`` of 2 x 2 blocks, frequency first, is several times slower).
+# batched ``matmul`` of 2 x 2 blocks, frequency first, is several times slower; the loops run
+# over the ``p`` axes, so the cost per line grows like ``p^2`` to ``p^3``).
 
 
 def _response_reference(theta: np.ndarray, st: Structure, z: np.ndarray):
     """``G``, ``C R`` and ``R B`` of :func:`_response` by batched ``(n x n)`` solves.
 
     The direct computation, two LU solves of ``z_k I - A`` per line (backward stable), that
-    :func:`_response` is tested against. Same layout: ``(2, 2, nf)``, ``(2, n, nf)``,
-    ``(n, 2, nf)``.
+    :func:`_response` is tested against. Same layout: ``(p, p, nf)``, ``(p, n, nf)``,
+    ``(n, p, nf)``.
     """
     A, B, C = st.unpack(theta)
-    n = st.n
+    n, p = st.n, st.p
     M = z[:, None, None] * np.eye(n) - A
-    RB = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (z.size, n, 2)))
+    RB = np.linalg.solve(M, np.broadcast_to(B.astype(complex), (z.size, n, p)))
     CR = np.swapaxes(np.linalg.solve(np.swapaxes(M, 1, 2),
-                                     np.broadcast_to(C.T.astype(complex), (z.size, n, 2))), 1, 2)
+                                     np.broadcast_to(C.T.astype(complex), (z.size, n, p))), 1, 2)
     return tuple(np.moveaxis(x, 0, -1) for x in (C @ RB, CR, RB))
 
 
@@ -329,57 +354,63 @@ def _response(theta: np.ndarray, st: Structure, z: np.ndarray, parts: bool = Tru
     Returns
     -------
     G : numpy.ndarray
-        ``(2, 2, nf)``, frequency last.
+        ``(p, p, nf)``, frequency last.
     CR, RB : numpy.ndarray
-        ``(2, n, nf)`` and ``(n, 2, nf)``; only if ``parts``.
+        ``(p, n, nf)`` and ``(n, p, nf)``; only if ``parts``.
     """
-    n, r, m = st.n, st.r, st.nf
+    n, r, m, p = st.n, st.r, st.nf, st.p
     nz = z.size
     if not np.all(np.isfinite(theta)):  # a diverged trial step: NaN response, no solve
-        out = [np.full((2, 2, nz), np.nan + 0j), np.full((2, n, nz), np.nan + 0j),
-               np.full((n, 2, nz), np.nan + 0j)]
+        out = [np.full((p, p, nz), np.nan + 0j), np.full((p, n, nz), np.nan + 0j),
+               np.full((n, p, nz), np.nan + 0j)]
         return tuple(out) if parts else out[0]
+    _, B, C = st.unpack(theta)
     A_f = theta[: m * m].reshape(m, m)
-    B = theta[m * m: m * m + 2 * n].reshape(n, 2)
-    C = theta[m * m + 2 * n:].reshape(2, n)
     e = 1.0 / (z - 1.0)
     e2 = e * e
     Nrb = st.a_rb() - np.eye(r)
     C_rb, B_rb, C_f, B_f = C[:, :r], B[:r], C[:, r:], B[r:]
     CN, NB = C_rb @ Nrb, Nrb @ B_rb
-    G = (C_rb @ B_rb).reshape(4, 1) * e + (C_rb @ NB).reshape(4, 1) * e2  # (4, nf)
+    G = (C_rb @ B_rb).reshape(p * p, 1) * e + (C_rb @ NB).reshape(p * p, 1) * e2  # (p p, nf)
     modal = _modal(A_f) if m else None
     if modal is not None:
         lam, V, Vi = modal
         d = 1.0 / (z - lam[:, None])  # (m, nf)
         Cv, Bv = C_f @ V, Vi @ B_f
-        G += (Cv.T[:, :, None] * Bv[:, None, :]).reshape(m, 4).T @ d
+        G += (Cv.T[:, :, None] * Bv[:, None, :]).reshape(m, p * p).T @ d
     elif m:
         M = z[:, None, None] * np.eye(m) - A_f
         RB_f = np.moveaxis(np.linalg.solve(M, np.broadcast_to(B_f.astype(complex),
-                                                              (nz, m, 2))), 0, -1)
-        G += np.tensordot(C_f, RB_f, axes=(1, 0)).reshape(4, nz)
-    G = G.reshape(2, 2, nz)
+                                                              (nz, m, p))), 0, -1)
+        G += np.tensordot(C_f, RB_f, axes=(1, 0)).reshape(p * p, nz)
+    G = G.reshape(p, p, nz)
     if not parts:
         return G
-    CR = np.empty((2, n, nz), dtype=complex)
-    RB = np.empty((n, 2, nz), dtype=complex)
+    CR = np.empty((p, n, nz), dtype=complex)
+    RB = np.empty((n, p, nz), dtype=complex)
     CR[:, :r] = C_rb[:, :, None] * e + CN[:, :, None] * e2
     RB[:r] = B_rb[:, :, None] * e + NB[:, :, None] * e2
     if modal is not None:
         CR[:, r:] = Vi.T @ (Cv[:, :, None] * d)  # C_f V diag(d) V^-1
-        RB[r:] = (V @ (Bv[:, :, None] * d[:, None, :]).reshape(m, 2 * nz)).reshape(m, 2, nz)
+        RB[r:] = (V @ (Bv[:, :, None] * d[:, None, :]).reshape(m, p * nz)).reshape(m, p, nz)
     elif m:
         RB[r:] = RB_f
         CRt_f = np.linalg.solve(np.swapaxes(M, 1, 2),
-                                np.broadcast_to(C_f.T.astype(complex), (nz, m, 2)))
+                                np.broadcast_to(C_f.T.astype(complex), (nz, m, p)))
         CR[:, r:] = np.moveaxis(np.swapaxes(CRt_f, 1, 2), 0, -1)
     return G, CR, RB
 
 
-def _mul2(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """``X_k Y_k`` for ``(p, 2, nf)`` and ``(2, s, nf)`` stacks (inner dimension 2)."""
-    return X[:, 0, None] * Y[None, 0] + X[:, 1, None] * Y[None, 1]
+def _mul(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``X_k Y_k`` for ``(a, q, nf)`` and ``(q, s, nf)`` stacks, as ``q`` elementwise terms.
+
+    The inner dimension ``q`` is the number of axes (or ``n + p``): a short loop of
+    contiguous length-``nf`` products, faster than a batched ``matmul`` of small blocks.
+    """
+    out = X[:, 0, None] * Y[None, 0]
+    for i in range(1, X.shape[1]):
+        out += X[:, i, None] * Y[None, i]
+    return out
 
 
 def _gram(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -390,19 +421,25 @@ def _gram(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return out
 
 
-def _inv2(M: np.ndarray) -> np.ndarray:
-    """Inverse of a ``(2, 2, nf)`` stack by the adjugate."""
-    a, b, c, d = M[0, 0], M[0, 1], M[1, 0], M[1, 1]
-    out = np.empty_like(M)
-    out[0, 0], out[0, 1], out[1, 0], out[1, 1] = d, -b, -c, a
-    out /= a * d - b * c
-    return out
+def _inv(M: np.ndarray) -> np.ndarray:
+    """Inverse of a ``(p, p, nf)`` stack: closed form for ``p <= 2`` (the adjugate), else LU."""
+    p = M.shape[0]
+    if p == 1:
+        return 1.0 / M
+    if p == 2:
+        a, b, c, d = M[0, 0], M[0, 1], M[1, 0], M[1, 1]
+        out = np.empty_like(M)
+        out[0, 0], out[0, 1], out[1, 0], out[1, 1] = d, -b, -c, a
+        out /= a * d - b * c
+        return out
+    return np.ascontiguousarray(np.moveaxis(np.linalg.inv(np.moveaxis(M, -1, 0)), 0, -1))
 
 
-def _eye_stack(nz: int) -> np.ndarray:
-    """``(2, 2, nf)`` identity stack."""
-    out = np.zeros((2, 2, nz), dtype=complex)
-    out[0, 0] = out[1, 1] = 1.0
+def _eye_stack(nz: int, p: int) -> np.ndarray:
+    """``(p, p, nf)`` identity stack."""
+    out = np.zeros((p, p, nz), dtype=complex)
+    for i in range(p):
+        out[i, i] = 1.0
     return out
 
 
@@ -420,25 +457,25 @@ def _jac_real(left: np.ndarray, CR: np.ndarray, RB: np.ndarray, right: np.ndarra
     is an outer product ``x_k[p, i] y_k[j, s]`` with ``x`` one of ``left C R`` and ``left``,
     ``y`` one of ``R B right`` and ``right``; all are written into one ``(n_par, q, s, nf)``
     complex array whose real view is the transposed real Jacobian (no concatenations).
-    Shapes (frequency last): ``left (q, 2, nf)``, ``CR (2, n, nf)``, ``RB (n, 2, nf)``,
-    ``right (2, s, nf)``; returns a ``(2 q s nf, n_par)`` view.
+    Shapes (frequency last): ``left (q, p, nf)``, ``CR (p, n, nf)``, ``RB (n, p, nf)``,
+    ``right (p, s, nf)``; returns a ``(2 q s nf, n_par)`` view.
     """
-    a = _mul2(left, CR).transpose(1, 0, 2)[:, None, :, None, :]  # (n, 1, q, 1, nf)
-    b = _mul2(RB, right)[None, :, None, :, :]  # (1, n, 1, s, nf)
+    a = _mul(left, CR).transpose(1, 0, 2)[:, None, :, None, :]  # (n, 1, q, 1, nf)
+    b = _mul(RB, right)[None, :, None, :, :]  # (1, n, 1, s, nf)
     n, q, s, nz = a.shape[0], left.shape[0], right.shape[1], left.shape[2]
-    m = n - r
-    JT = np.empty((m * m + 4 * n, q, s, nz), dtype=complex)
+    m, p = n - r, CR.shape[0]
+    JT = np.empty((m * m + 2 * n * p, q, s, nz), dtype=complex)
     np.multiply(a[r:], b[:, r:], out=JT[: m * m].reshape(m, m, q, s, nz))
-    np.multiply(a, right[None, :, None, :, :], out=JT[m * m: m * m + 2 * n].reshape(n, 2, q, s, nz))
+    np.multiply(a, right[None, :, None, :, :], out=JT[m * m: m * m + n * p].reshape(n, p, q, s, nz))
     np.multiply(left.transpose(1, 0, 2)[:, None, :, None, :], b,
-                out=JT[m * m + 2 * n:].reshape(2, n, q, s, nz))
+                out=JT[m * m + n * p:].reshape(p, n, q, s, nz))
     return JT.reshape(JT.shape[0], -1).view(float).T
 
 
-def _param_blocks(n: int, r: int) -> tuple[tuple[slice, slice], ...]:
+def _param_blocks(n: int, r: int, p: int) -> tuple[tuple[slice, slice], ...]:
     """Index ranges ``(x, y)`` of the three parameter blocks in :func:`_normal_equations`."""
-    return ((slice(r, n), slice(r, n)), (slice(0, n), slice(n, n + 2)),
-            (slice(n, n + 2), slice(0, n)))
+    return ((slice(r, n), slice(r, n)), (slice(0, n), slice(n, n + p)),
+            (slice(n, n + p), slice(0, n)))
 
 
 def _normal_equations(left: np.ndarray, CR: np.ndarray, RB: np.ndarray, right: np.ndarray,
@@ -446,11 +483,11 @@ def _normal_equations(left: np.ndarray, CR: np.ndarray, RB: np.ndarray, right: n
     """``J^T J`` and ``J^T res`` of :func:`_jac_real` without forming ``J``.
 
     Every column of ``J`` is ``vec(x_a y_c^T)`` per line with ``x = left U``, ``U = [C R,
-    I]`` (``2 x (n + 2)``), and ``y = right^T V^T``, ``V = [R B; I]``: the pair ``(a, c)``
+    I]`` (``p x (n + p)``), and ``y = right^T V^T``, ``V = [R B; I]``: the pair ``(a, c)``
     is ``(r + i, r + j)`` for ``A_f[i, j]``, ``(i, n + j)`` for ``B[i, j]`` and ``(n + i,
     j)`` for ``C[i, j]``. With the per-line Gram matrices ``GX = U^H (left^H left) U`` and
-    ``GY = conj(V) (conj(right) right^T) V^T`` (both ``(n + 2) x (n + 2)``, through 2 x 2
-    cores), ``(J^H J)[(a, c), (b, d)] = sum_k GX_k[a, b] GY_k[c, d]`` and ``(J^H res)[(a,
+    ``GY = conj(V) (conj(right) right^T) V^T`` (both ``(n + p) x (n + p)``, through
+    ``p x p`` cores), ``(J^H J)[(a, c), (b, d)] = sum_k GX_k[a, b] GY_k[c, d]`` and ``(J^H res)[(a,
     c)] = sum_k (U^H left^H res right^H V^H)_k[a, c]``; for the interleaved real stacking
     ``J^T J = Re J^H J``: the mixed-product rule ``(a (x) b)^H (c (x) d) = (a^H c)(b^H d)``
     of Kronecker products (Horn & Johnson, *Topics in Matrix Analysis*, 1991, Lemma
@@ -475,17 +512,17 @@ def _normal_equations(left: np.ndarray, CR: np.ndarray, RB: np.ndarray, right: n
     JTr : numpy.ndarray
         ``(n_par,)``.
     """
-    n, nz = CR.shape[1], CR.shape[2]
-    U = np.concatenate([CR, _eye_stack(nz)], axis=1)  # (2, Q, nf)
-    V = np.concatenate([RB, _eye_stack(nz)], axis=0)  # (Q, 2, nf)
+    p, n, nz = CR.shape
+    U = np.concatenate([CR, _eye_stack(nz, p)], axis=1)  # (p, Q, nf)
+    V = np.concatenate([RB, _eye_stack(nz, p)], axis=0)  # (Q, p, nf)
     lc = left.conj()
     Uc, Vc, rc = U.conj(), V.conj(), right.conj()
-    T1 = _mul2(_gram(lc, left), U)  # (left^H left) U, (2, Q, nf)
-    GX = Uc[0, :, None] * T1[0, None] + Uc[1, :, None] * T1[1, None]  # (Q, Q, nf)
-    Kc = _mul2(right, rc.transpose(1, 0, 2))  # right right^H = conj(conj(right) right^T)
-    T2 = _mul2(Kc, Vc.transpose(1, 0, 2))  # (2, Q, nf)
-    GYc = V[:, 0, None] * T2[0][None] + V[:, 1, None] * T2[1][None]  # conj(GY), (Q, Q, nf)
-    blocks = _param_blocks(n, r)
+    T1 = _mul(_gram(lc, left), U)  # (left^H left) U, (p, Q, nf)
+    GX = _gram(Uc, T1)  # (Q, Q, nf)
+    Kc = _mul(right, rc.transpose(1, 0, 2))  # right right^H = conj(conj(right) right^T)
+    T2 = _mul(Kc, Vc.transpose(1, 0, 2))  # (p, Q, nf)
+    GYc = _mul(V, T2)  # conj(GY), (Q, Q, nf)
+    blocks = _param_blocks(n, r, p)
     sizes = [(xs.stop - xs.start) * (ys.stop - ys.start) for xs, ys in blocks]
     off = np.concatenate([[0], np.cumsum(sizes)])
     JTJ = np.empty((off[-1], off[-1]))
@@ -502,8 +539,8 @@ def _normal_equations(left: np.ndarray, CR: np.ndarray, RB: np.ndarray, right: n
                 T = 0.5 * (T + T.T)  # symmetric to rounding; exactly, as J^T J
             JTJ[off[u]:off[u + 1], off[v]:off[v + 1]] = T
             JTJ[off[v]:off[v + 1], off[u]:off[u + 1]] = T.T
-    core = _mul2(_gram(lc, res), rc.transpose(1, 0, 2))  # left^H res right^H, (2, 2, nf)
-    S = Uc[0, :, None] * core[0][None] + Uc[1, :, None] * core[1][None]  # U^H core, (Q, 2, nf)
+    core = _mul(_gram(lc, res), rc.transpose(1, 0, 2))  # left^H res right^H, (p, p, nf)
+    S = _gram(Uc, core)  # U^H core, (Q, p, nf)
     Z = np.tensordot(S, Vc, axes=([1, 2], [1, 2])).real  # sum_k S_k V_k^H, (Q, Q)
     JTr = np.concatenate([Z[xs, ys].ravel() for xs, ys in blocks])
     return JTJ, JTr
@@ -519,43 +556,41 @@ class _CoprimeProblem:
                  st: Structure):
         f = data.f
         self.st = st
-        self.z = unit_circle(f)
+        self.z = unit_circle(f, float(lcf.De.dt))
         self.NoDo = data.NoDo
         self.De = freqresp(lcf.De, f)
         self.E = freqresp(lcf.Ne2, f) @ np.linalg.inv(freqresp(weights.V2, f))  # Ne~2 V2^-1
         Wy, Wu = freqresp(weights.Wy, f), freqresp(weights.Wu, f)
-        W = np.zeros((f.size, 4, 4), dtype=complex)
-        W[:, :2, :2] = Wy
-        W[:, 2:, 2:] = Wu
-        self.W = W
+        self.W = _block_diag(Wy, Wu)
 
         def last(x):
             return np.ascontiguousarray(np.moveaxis(x, 0, -1))
 
         self.NoDo_t, self.De_t, self.E_t = last(self.NoDo), last(self.De), last(self.E)
         self.Wy_t, self.Wu_t = last(Wy), last(Wu)
-        self.I_t = _eye_stack(f.size)
+        self.I_t = _eye_stack(f.size, st.p)
         self.sqrt_w = np.full(f.size, 1.0 / np.sqrt(f.size))
         self.njev = 0
 
     def _factor_parts(self, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``N^ = G D^`` and ``D^ = (De~ + E G)^-1`` of (12), frequency last."""
-        D = _inv2(self.De_t + _mul2(self.E_t, G))
-        return _mul2(G, D), D
+        D = _inv(self.De_t + _mul(self.E_t, G))
+        return _mul(G, D), D
 
     def factors(self, G: np.ndarray) -> np.ndarray:
-        """``[N^; D^]`` of (12), ``(nf, 4, 2)``, for ``G`` as returned by :func:`_response`."""
+        """``[N^; D^]`` of (12), ``(nf, 2 p, p)``, for ``G`` as returned by :func:`_response`."""
         return np.moveaxis(np.concatenate(self._factor_parts(G), axis=0), -1, 0)
 
     def _weighted_error_t(self, theta: np.ndarray) -> np.ndarray:
         N, D = self._factor_parts(_response(theta, self.st, self.z, parts=False))
-        out = np.empty((4, 2, self.z.size), dtype=complex)
-        out[:2] = _mul2(self.Wy_t, self.NoDo_t[:2] - N)
-        out[2:] = _mul2(self.Wu_t, self.NoDo_t[2:] - D)
+        p = self.st.p
+        out = np.empty((2 * p, p, self.z.size), dtype=complex)
+        out[:p] = _mul(self.Wy_t, self.NoDo_t[:p] - N)
+        out[p:] = _mul(self.Wu_t, self.NoDo_t[p:] - D)
         return out
 
     def weighted_error(self, theta: np.ndarray) -> np.ndarray:
-        """``W_k ([No; Do]_k - [N^; D^]_k)``, ``(nf, 4, 2)``."""
+        """``W_k ([No; Do]_k - [N^; D^]_k)``, ``(nf, 2 p, p)``."""
         return np.moveaxis(self._weighted_error_t(theta), -1, 0)
 
     def residual(self, theta: np.ndarray) -> np.ndarray:
@@ -566,9 +601,10 @@ class _CoprimeProblem:
         self.njev += 1
         G, CR, RB = _response(theta, self.st, self.z)
         N, D = self._factor_parts(G)
-        left = np.empty((4, 2, self.z.size), dtype=complex)  # -sqrt(w) W [I - N^ E; -D^ E]
-        left[:2] = -self.sqrt_w * _mul2(self.Wy_t, self.I_t - _mul2(N, self.E_t))
-        left[2:] = self.sqrt_w * _mul2(self.Wu_t, _mul2(D, self.E_t))
+        p = self.st.p
+        left = np.empty((2 * p, p, self.z.size), dtype=complex)  # -sqrt(w) W [I - N^ E; -D^ E]
+        left[:p] = -self.sqrt_w * _mul(self.Wy_t, self.I_t - _mul(N, self.E_t))
+        left[p:] = self.sqrt_w * _mul(self.Wu_t, _mul(D, self.E_t))
         return left, CR, RB, D
 
     def jacobian(self, theta: np.ndarray) -> np.ndarray:
@@ -578,22 +614,23 @@ class _CoprimeProblem:
     def normal_equations(self, theta: np.ndarray, res: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(J^T J, J^T res)`` at ``theta`` by :func:`_normal_equations` (``res = residual(theta)``)."""
         return _normal_equations(*self._jacobian_parts(theta), self.st.r,
-                                 res.view(complex).reshape(4, 2, self.z.size))
+                                 res.view(complex).reshape(2 * self.st.p, self.st.p,
+                                                           self.z.size))
 
 
 class _PlainProblem:
     """Plant residual ``w_k (P_data_k - P^_k)`` (``w_k = 1``: unweighted) and its Jacobian."""
 
     def __init__(self, P: np.ndarray, f: np.ndarray, st: Structure,
-                 line_weights: np.ndarray | None = None):
+                 line_weights: np.ndarray | None = None, *, dt: float):
         self.st = st
-        self.z = unit_circle(f)
+        self.z = unit_circle(f, dt)
         self.w = np.ones(f.size) if line_weights is None else np.asarray(line_weights, dtype=float)
         self.P = P
         self.P_t = np.ascontiguousarray(np.moveaxis(P, 0, -1))
         self.njev = 0
-        self.left = -self.w * _eye_stack(f.size)
-        self.right = _eye_stack(f.size)
+        self.left = -self.w * _eye_stack(f.size, st.p)
+        self.right = _eye_stack(f.size, st.p)
 
     def residual(self, theta: np.ndarray) -> np.ndarray:
         return _to_real(self.w * (self.P_t - _response(theta, self.st, self.z, parts=False)))
@@ -608,7 +645,7 @@ class _PlainProblem:
         self.njev += 1
         _, CR, RB = _response(theta, self.st, self.z)
         return _normal_equations(self.left, CR, RB, self.right, self.st.r,
-                                 res.view(complex).reshape(2, 2, self.z.size))
+                                 res.view(complex).reshape(self.st.p, self.st.p, self.z.size))
 
 
 def levenberg_marquardt(residual, jacobian, theta: np.ndarray, max_iter: int = 100,
@@ -697,14 +734,14 @@ def levenberg_marquardt(residual, jacobian, theta: np.ndarray, max_iter: int = 1
 
 
 def fd_subspace(P: np.ndarray, f: np.ndarray, n: int, q: int,
-                line_weights: np.ndarray | None = None
+                line_weights: np.ndarray | None = None, *, dt: float
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Frequency-domain subspace estimate of a strictly proper ``(A, B, C)`` of order ``n``.
 
     Parameters
     ----------
     P : numpy.ndarray
-        ``(nf, p, m)`` frequency response at ``z_k = exp(j 2 pi f_k Ts)``.
+        ``(nf, p, m)`` frequency response at ``z_k = exp(j 2 pi f_k dt)``.
     f : numpy.ndarray
         ``(nf,)`` frequencies [Hz].
     n : int
@@ -713,6 +750,8 @@ def fd_subspace(P: np.ndarray, f: np.ndarray, n: int, q: int,
         Block rows of the data matrix (``q > n / p``).
     line_weights : numpy.ndarray, optional
         ``(nf,)`` positive weight per line (emphasis of the fit).
+    dt : float
+        Sample time [s] of the data.
 
     Returns
     -------
@@ -730,7 +769,7 @@ def fd_subspace(P: np.ndarray, f: np.ndarray, n: int, q: int,
     from its first block row, ``B`` from weighted linear least squares.
     """
     nf, p, m = P.shape
-    z = unit_circle(f)
+    z = unit_circle(f, dt)
     w = np.ones(nf) if line_weights is None else np.asarray(line_weights, dtype=float)
     powers = z[None, :] ** np.arange(q)[:, None]  # (q, nf)
     Y = (powers[:, None, :, None, None] * P[None, None, :, :, :])  # (q, 1, nf, p, m)
@@ -778,13 +817,14 @@ def _input_ls(P: np.ndarray, z: np.ndarray, A: np.ndarray, C: np.ndarray,
 
 
 def structured_start(P: np.ndarray, f: np.ndarray, A: np.ndarray, C: np.ndarray,
-                     st: Structure, line_weights: np.ndarray | None = None) -> np.ndarray:
+                     st: Structure, line_weights: np.ndarray | None = None, *,
+                     dt: float) -> np.ndarray:
     """Impose the rigid-body structure on an unstructured ``(A, C)`` and re-fit ``B``.
 
     Parameters
     ----------
     P : numpy.ndarray
-        ``(nf, 2, 2)`` plant FRF.
+        ``(nf, p, p)`` plant FRF.
     f : numpy.ndarray
         ``(nf,)`` frequencies [Hz].
     A, C : numpy.ndarray
@@ -793,6 +833,8 @@ def structured_start(P: np.ndarray, f: np.ndarray, A: np.ndarray, C: np.ndarray,
         Target structure (``r`` poles at ``z = 1``).
     line_weights : numpy.ndarray, optional
         ``(nf,)`` weight per line of the least-squares fit of ``B``.
+    dt : float
+        Sample time [s] of the data.
 
     Returns
     -------
@@ -815,7 +857,7 @@ def structured_start(P: np.ndarray, f: np.ndarray, A: np.ndarray, C: np.ndarray,
     n, r, m = st.n, st.r, st.nf
     w = np.ones(f.size) if line_weights is None else np.asarray(line_weights, float)
     A_f = np.zeros((m, m))
-    C_f = np.zeros((2, m))
+    C_f = np.zeros((st.p, m))
     if m > 0:
         d = np.sort(np.abs(np.linalg.eigvals(A) - 1.0))
         k = r
@@ -838,16 +880,51 @@ def structured_start(P: np.ndarray, f: np.ndarray, A: np.ndarray, C: np.ndarray,
         C_f[:, :kf] = Cf_all[:, :kf]
         if kf < m:  # padding state(s) at z = 0 with a small output map
             C_f[0, kf:] = 1e-3 * max(float(np.abs(Cf_all).max(initial=0.0)), 1e-12)
-    Cfull = np.hstack([st.c_rb(2), C_f])
+    Cfull = np.hstack([st.c_rb(), C_f])
     Afull = np.zeros((n, n))
     Afull[:r, :r] = st.a_rb()
     Afull[r:, r:] = A_f
-    B = _input_ls(P, unit_circle(f), Afull, Cfull, w)
+    B = _input_ls(P, unit_circle(f, dt), Afull, Cfull, w)
     return st.pack(A_f, B, Cfull)
 
 
 # ---------------------------------------------------------------------------------------
 # fits
+
+
+def _check_fit_inputs(data: CoprimeFactorFRF, lcf: CoinnerLCF, weights: Weights,
+                      C: control.StateSpace) -> tuple[int, float]:
+    """The number of axes ``p`` and the sample time of a control-relevant fit's inputs.
+
+    ``p`` is taken from the controller (square ``p x p``); ``[No; Do]`` must be
+    ``(nf, 2p, p)``, ``De~`` ``p x p``, ``Ne~`` ``p x 2p`` and every weight ``p x p``, all
+    with ``C``'s ``dt`` (relative difference at most :data:`SAMPLE_TIME_RTOL`).
+    """
+    if not isinstance(C, control.StateSpace) or not control.isdtime(C, strict=True):
+        raise FitSampleTimeError("fit: the controller C must be a discrete-time "
+                                 "control.StateSpace with a numeric dt")
+    p = C.noutputs
+    if C.ninputs != p:
+        raise FitDimensionError(f"fit: the controller C must be square n x n, got "
+                                f"{C.noutputs} x {C.ninputs}")
+    shape = np.shape(data.NoDo)
+    if len(shape) != 3 or shape[1:] != (2 * p, p) or shape[0] != np.size(data.f):
+        raise FitDimensionError(f"fit: [No; Do] must have shape (nf, {2 * p}, {p}) for the "
+                                f"{p} x {p} controller with nf = {np.size(data.f)} lines, "
+                                f"got {shape}")
+    dt = float(C.dt)
+    systems = {"De~ (lcf.De)": (lcf.De, (p, p)), "Ne~ (lcf.Ne)": (lcf.Ne, (p, 2 * p))}
+    systems.update({f"weight {k}": (getattr(weights, k), (p, p))
+                    for k in ("Wy", "Wu", "V2", "V1")})
+    for name, (sys, want) in systems.items():
+        if (sys.noutputs, sys.ninputs) != want:
+            raise FitDimensionError(f"fit: {name} must be {want[0]} x {want[1]} for the "
+                                    f"{p} x {p} controller, got {sys.noutputs} x {sys.ninputs}")
+        other = float(sys.dt) if control.isdtime(sys, strict=True) else float("nan")
+        if not abs(other - dt) <= SAMPLE_TIME_RTOL * dt:
+            raise FitSampleTimeError(f"fit: {name} has dt = {other!r} s, the controller C has "
+                                     f"dt = {dt!r} s; they must agree")
+    return p, dt
 
 
 def _check_order(n: int, rigid_body_poles: int) -> None:
@@ -862,13 +939,13 @@ def _check_order(n: int, rigid_body_poles: int) -> None:
         )
 
 
-def _system(theta: np.ndarray, st: Structure) -> control.StateSpace:
+def _system(theta: np.ndarray, st: Structure, dt: float) -> control.StateSpace:
     A, B, C = st.unpack(theta)
-    return control.ss(A, B, C, np.zeros((2, 2)), TS)
+    return control.ss(A, B, C, np.zeros((st.p, st.p)), dt)
 
 
 def _starts(P: np.ndarray, f: np.ndarray, st: Structure, weighted: np.ndarray | None,
-            n_starts: int) -> list[tuple[str, np.ndarray]]:
+            n_starts: int, *, dt: float) -> list[tuple[str, np.ndarray]]:
     n = st.n
     qs = [n + 1, 2 * n, n // 2 + 2]
     specs = []
@@ -879,8 +956,8 @@ def _starts(P: np.ndarray, f: np.ndarray, st: Structure, weighted: np.ndarray | 
     out = []
     for name, q, w in specs[:n_starts]:
         try:
-            A, _, Cs = fd_subspace(P, f, n, q, w)
-            theta = structured_start(P, f, A, Cs, st, w)
+            A, _, Cs = fd_subspace(P, f, n, q, w, dt=dt)
+            theta = structured_start(P, f, A, Cs, st, w, dt=dt)
         except (np.linalg.LinAlgError, ValueError):
             continue
         if np.all(np.isfinite(theta)):
@@ -890,25 +967,33 @@ def _starts(P: np.ndarray, f: np.ndarray, st: Structure, weighted: np.ndarray | 
 
 def _dense_performance(P_hat: control.StateSpace, C: control.StateSpace, weights: Weights,
                        f_lines: np.ndarray) -> tuple[float, int]:
-    """``J(P^, C) = || W T(P^, C) V ||_inf`` (1) on a log grid plus the lines."""
-    f = np.unique(np.concatenate([np.geomspace(0.1, 0.5 / TS * 0.999, 4000), f_lines]))
+    """``J(P^, C) = || W T(P^, C) V ||_inf`` (1) on a log grid up to Nyquist plus the lines."""
+    f = np.unique(np.concatenate([np.geomspace(0.1, 0.5 / float(C.dt) * 0.999, 4000), f_lines]))
     T, W, V = _closed_loop_and_weights(P_hat, C, weights, f)
     return float(np.linalg.norm(W @ T @ V, ord=2, axis=(1, 2)).max()), int(f.size)
 
 
 def _closed_loop_and_weights(P_hat: control.StateSpace, C: control.StateSpace, weights: Weights,
                              f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``T(P^, C)`` (2), ``W = diag(Wy, Wu)`` and ``V = diag(V2, V1)`` at ``f``, each (nf, 4, 4)."""
+    """``T(P^, C)`` (2), ``W = diag(Wy, Wu)`` and ``V = diag(V2, V1)`` at ``f``, each (nf, 2p, 2p)."""
     P = freqresp(P_hat, f)
     Cf = freqresp(C, f)
-    S = np.linalg.inv(np.eye(2) + Cf @ P)
-    CI = np.concatenate([Cf, np.broadcast_to(np.eye(2), (f.size, 2, 2))], axis=2)
+    p = P.shape[1]
+    S = np.linalg.inv(np.eye(p) + Cf @ P)
+    CI = np.concatenate([Cf, np.broadcast_to(np.eye(p), (f.size, p, p))], axis=2)
     T = np.concatenate([P @ S, S], axis=1) @ CI
-    W = np.zeros((f.size, 4, 4), dtype=complex)
-    V = np.zeros((f.size, 4, 4), dtype=complex)
-    W[:, :2, :2], W[:, 2:, 2:] = freqresp(weights.Wy, f), freqresp(weights.Wu, f)
-    V[:, :2, :2], V[:, 2:, 2:] = freqresp(weights.V2, f), freqresp(weights.V1, f)
+    W = _block_diag(freqresp(weights.Wy, f), freqresp(weights.Wu, f))
+    V = _block_diag(freqresp(weights.V2, f), freqresp(weights.V1, f))
     return T, W, V
+
+
+def _block_diag(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``diag(X_k, Y_k)`` per line of two ``(nf, p, p)`` responses, ``(nf, 2p, 2p)``."""
+    nf, p, _ = X.shape
+    out = np.zeros((nf, 2 * p, 2 * p), dtype=complex)
+    out[:, :p, :p] = X
+    out[:, p:, p:] = Y
+    return out
 
 
 #: Two weighted fits are the same model when their weighted errors (10) differ by at most
@@ -919,7 +1004,7 @@ SAME_MODEL_RTOL = 1e-4
 
 
 def _same_model(err: np.ndarray, err0: np.ndarray, crit: float) -> bool:
-    """Whether two weighted errors ``(nf, 4, 2)`` belong to the same model (``SAME_MODEL_RTOL``)."""
+    """Whether two weighted errors ``(nf, 2p, p)`` belong to the same model (``SAME_MODEL_RTOL``)."""
     d = np.linalg.norm(err - err0, ord=2, axis=(1, 2)).max()
     return bool(d <= SAME_MODEL_RTOL * crit)
 
@@ -930,7 +1015,7 @@ def fit_control_relevant(
     weights: Weights,
     C: control.StateSpace,
     n: int = 8,
-    rigid_body_poles: int = RIGID_BODY_POLES,
+    rigid_body_poles: int | None = None,
     n_starts: int = 3,
     lawson_iterations: int = 10,
     max_iter: int = 60,
@@ -950,10 +1035,11 @@ def fit_control_relevant(
         The experimental controller Cexp.
     n : int
         McMillan degree of ``P^`` (default 8: two rigid-body modes, two resonances).
-    rigid_body_poles : int
-        Poles held exactly at ``z = 1`` (default 4: a double integrator per axis, known
-        from the mechanics), as a fixed block of ``A`` (:class:`Structure`); the other
-        ``n - rigid_body_poles`` states are free. ``n`` below it is refused.
+    rigid_body_poles : int, optional
+        Poles held exactly at ``z = 1`` (default ``2 p`` for ``p`` axes: a double
+        integrator per axis, known from the mechanics), as a fixed block of ``A``
+        (:class:`Structure`); the other ``n - rigid_body_poles`` states are free. ``n``
+        below it is refused.
     n_starts : int
         Subspace initialisations tried (row dimensions ``q`` and line weightings). A start
         whose first solve reaches the model of an earlier one is not reweighted again.
@@ -976,6 +1062,12 @@ def fit_control_relevant(
     NotStabilizingError
         If ``C`` stabilizes none of the fitted models (Theorem 3 needs a stabilized
         model; the factors (12) would be unstable).
+    FitDimensionError
+        ``C`` not square ``p x p``, or data ``(nf, 2p, p)``, factors or weights of other
+        sizes.
+    FitSampleTimeError
+        ``C``, ``lcf`` and ``weights`` with different ``dt`` (the fit's unit-circle map and
+        its dense grid up to ``0.5 / dt`` use ``C.dt``).
     FitError
         Bad options or data.
 
@@ -989,20 +1081,23 @@ def fit_control_relevant(
     evaluated (modal resolvent, Gram normal equations).
     """
     t0 = time.perf_counter()
+    p, dt = _check_fit_inputs(data, lcf, weights, C)
+    if rigid_body_poles is None:
+        rigid_body_poles = rigid_body_default(p)
     _check_order(n, rigid_body_poles)
     if not np.all(np.isfinite(data.NoDo)):
         raise FitError("coprime-factor data [No; Do] contain NaN or Inf")
-    st = Structure(int(n), int(rigid_body_poles))
+    st = Structure(int(n), int(rigid_body_poles), p)
     prob = _CoprimeProblem(data, lcf, weights, st)
     f = data.f
     # plant response from the data for the initialisation only: Po = No Do^-1
-    P_data = data.NoDo[:, :2] @ np.linalg.inv(data.NoDo[:, 2:])
+    P_data = data.NoDo[:, :p] @ np.linalg.inv(data.NoDo[:, p:])
     # control-relevant line weight: first-order gain from a plant error to the residual
     ND0 = data.NoDo
-    L0 = np.concatenate([np.eye(2) - ND0[:, :2] @ prob.E, -ND0[:, 2:] @ prob.E], axis=1)
+    L0 = np.concatenate([np.eye(p) - ND0[:, :p] @ prob.E, -ND0[:, p:] @ prob.E], axis=1)
     cr_w = (np.linalg.norm(prob.W @ L0, ord=2, axis=(1, 2))
-            * np.linalg.norm(ND0[:, 2:], ord=2, axis=(1, 2)))
-    starts = _starts(P_data, f, st, cr_w, n_starts)
+            * np.linalg.norm(ND0[:, p:], ord=2, axis=(1, 2)))
+    starts = _starts(P_data, f, st, cr_w, n_starts, dt=dt)
     if not starts:
         raise FitError("no subspace initialisation could be computed from the data")
     best: tuple[float, np.ndarray, np.ndarray, str] | None = None
@@ -1024,7 +1119,7 @@ def fit_control_relevant(
                 if any(_same_model(err, e0, crit) for e0 in reached):
                     break  # the weighted fit of an earlier start: same Lawson sequence
                 reached.append(err)
-            stable = max(abs(closed_loop_poles(_system(theta, st), C))) < 1.0
+            stable = max(abs(closed_loop_poles(_system(theta, st, dt), C))) < 1.0
             if not stable:
                 unstable_seen += 1
             elif best is None or crit < best[0]:
@@ -1039,7 +1134,7 @@ def fit_control_relevant(
             f"({unstable_seen} candidates from {len(starts)} starts had unstable closed loops)"
         )
     crit, theta, s, name = best
-    P_hat = _system(theta, st)
+    P_hat = _system(theta, st, dt)
     N_hat, D_hat = control_relevant_rcf(P_hat, lcf, weights, C)
     perf, n_grid = _dense_performance(P_hat, C, weights, f)
     return FitResult(
@@ -1064,21 +1159,22 @@ def _flexible_stable(st: Structure):
 
 
 def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
-                 rigid_body_poles: int = RIGID_BODY_POLES, max_iter: int = 200,
+                 rigid_body_poles: int | None = None, max_iter: int = 200,
                  line_weights: np.ndarray | None = None,
-                 stable_flexible: bool = True) -> PlainFit:
+                 stable_flexible: bool = True, *, dt: float) -> PlainFit:
     """Baseline: order-``n`` model by plain unweighted least squares on the plant FRF.
 
     Parameters
     ----------
     frf_P : numpy.ndarray
-        ``(nf, 2, 2)`` plant FRF (e.g. :attr:`rcrid_nodes.frf.ClosedLoopFRF.plant`).
+        ``(nf, p, p)`` plant FRF (e.g. :attr:`rcrid_nodes.frf.ClosedLoopFRF.plant`).
     f : numpy.ndarray
         ``(nf,)`` frequencies [Hz].
     n : int
         McMillan degree.
-    rigid_body_poles : int
-        Poles held exactly at ``z = 1``, as in :func:`fit_control_relevant`.
+    rigid_body_poles : int, optional
+        Poles held exactly at ``z = 1``, as in :func:`fit_control_relevant` (default
+        ``2 p``).
     max_iter : int
         Gauss-Newton steps of the Levenberg-Marquardt solve.
     line_weights : numpy.ndarray, optional
@@ -1091,6 +1187,8 @@ def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
         has damped flexible modes, so this is part of the model structure, not a
         weighting. Without it the unweighted fit spends free poles on noise at the lowest
         lines and may end with unstable ones.
+    dt : float
+        Sample time [s] of the data (the model's ``dt``).
 
     Returns
     -------
@@ -1101,6 +1199,8 @@ def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
     ------
     OrderTooLowError
         If ``n < rigid_body_poles``.
+    FitDimensionError
+        ``frf_P`` not ``(nf, p, p)`` with ``nf = f.size``.
 
     Notes
     -----
@@ -1114,20 +1214,26 @@ def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
     noise.
     """
     t0 = time.perf_counter()
-    _check_order(n, rigid_body_poles)
     P = np.asarray(frf_P)
     f = np.asarray(f, dtype=float)
+    if P.ndim != 3 or P.shape[1] != P.shape[2] or P.shape[0] != f.size:
+        raise FitDimensionError(f"fit_plain_ls: the plant FRF must be (nf, p, p) square with "
+                                f"nf = {f.size} lines, got shape {P.shape}")
+    p = P.shape[1]
+    if rigid_body_poles is None:
+        rigid_body_poles = rigid_body_default(p)
+    _check_order(n, rigid_body_poles)
     if not np.all(np.isfinite(P)):
         raise FitError("plant FRF contains NaN or Inf")
-    st = Structure(int(n), int(rigid_body_poles))
+    st = Structure(int(n), int(rigid_body_poles), p)
     if line_weights is not None:
         line_weights = np.asarray(line_weights, dtype=float)
         if line_weights.shape != f.shape or not np.all(np.isfinite(line_weights)) \
                 or np.any(line_weights < 0):
             raise FitError(f"line_weights must be {f.size} finite non-negative numbers")
-    prob = _PlainProblem(P, f, st, line_weights)
-    A, _, Cs = fd_subspace(P, f, n, 2 * n, line_weights)
-    theta = structured_start(P, f, A, Cs, st, line_weights)
+    prob = _PlainProblem(P, f, st, line_weights, dt=dt)
+    A, _, Cs = fd_subspace(P, f, n, 2 * n, line_weights, dt=dt)
+    theta = structured_start(P, f, A, Cs, st, line_weights, dt=dt)
     feasible = _flexible_stable(st) if stable_flexible else None
     if feasible is not None and not feasible(theta):
         m = st.nf
@@ -1136,7 +1242,7 @@ def fit_plain_ls(frf_P: np.ndarray, f: np.ndarray, n: int = 8,
         theta[: m * m] = np.real(V @ np.diag(ev) @ np.linalg.inv(V)).ravel()
     theta, _ = levenberg_marquardt(prob.residual, prob.jacobian, theta, max_iter=max_iter,
                                    feasible=feasible, normal_equations=prob.normal_equations)
-    P_hat = _system(theta, st)
+    P_hat = _system(theta, st, dt)
     rms = float(np.sqrt(np.mean(np.abs(P - freqresp(P_hat, f)) ** 2)))
     return PlainFit(P_hat=P_hat, order=n, rms_error=rms, iterations=prob.njev,
                     wall_time=time.perf_counter() - t0, rigid_body_poles=st.r)
@@ -1158,8 +1264,9 @@ def plant_frf_sigma(frf: ClosedLoopFRF) -> np.ndarray:
         level for the noise-weighted baseline ``fit_plain_ls(..., line_weights=1 /
         sigma)``.
     """
-    Ty, Tu = frf.T_r1[:, :2, :], frf.T_r1[:, 2:, :]
-    vy, vu = frf.T_var[:, :2, 2:], frf.T_var[:, 2:, 2:]
+    p = frf.T_r1.shape[2]
+    Ty, Tu = frf.T_r1[:, :p, :], frf.T_r1[:, p:, :]
+    vy, vu = frf.T_var[:, :p, p:], frf.T_var[:, p:, p:]
     P = Ty @ np.linalg.inv(Tu)
     v = vy + (np.abs(P) ** 2) @ vu
     return np.linalg.norm(np.linalg.inv(Tu), ord=2, axis=(1, 2)) * np.sqrt(v.sum(axis=(1, 2)))
@@ -1174,7 +1281,7 @@ def control_relevant_criterion(P_hat: control.StateSpace, T: np.ndarray, f: np.n
     P_hat : control.StateSpace
         Model.
     T : numpy.ndarray
-        ``(nf, 4, 4)`` closed-loop FRF ``T(Po, C)`` (measured or true).
+        ``(nf, 2p, 2p)`` closed-loop FRF ``T(Po, C)`` (measured or true).
     f : numpy.ndarray
         ``(nf,)`` frequencies [Hz].
     C : control.StateSpace

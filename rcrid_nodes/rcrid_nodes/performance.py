@@ -10,8 +10,10 @@
   LFT ``[0, E; U, A]`` over the ball: a mu problem with two full complex blocks (Du and
   the performance block), computed exactly by :func:`rcrid_nodes.gain_bounds.sup_gain`.
 
-Systems are python-control systems or callables ``f_hz -> (nf, p, m)``; H-infinity norms
-are taken on a log-spaced grid refined around the largest peaks (the result says how).
+Systems are python-control systems or callables ``f_hz -> (nf, p, m)``, square ``p x p`` for
+``p`` axes (weights ``p x p`` each); H-infinity norms are taken on a log-spaced grid up to
+just below the Nyquist frequency ``0.5 / dt`` of the systems, refined around the largest
+peaks (the result says how).
 """
 
 from __future__ import annotations
@@ -22,22 +24,73 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
+from rcrid_nodes.errors import RcridError
 from rcrid_nodes.gain_bounds import sup_gain
-from rcrid_nodes.lti import FS, freqresp
+from rcrid_nodes.lti import freqresp
 from rcrid_nodes.model_set import LFT, _check_gamma
 
 __all__ = [
     "CriterionResult",
+    "PerformanceError",
     "PerformanceResult",
     "criterion",
+    "default_grid",
     "peak_search",
     "performance_lft",
     "worst_case_performance",
 ]
 
-#: Default base grid: log-spaced from 0.1 Hz to just below Nyquist.
+#: Default base grid: log-spaced from 0.1 Hz to just below Nyquist (``F_MAX_FS`` times the
+#: sample frequency ``1 / dt``).
 F_MIN_HZ: float = 0.1
-F_MAX_HZ: float = 0.4995 * FS
+F_MAX_FS: float = 0.4995
+#: Relative difference above which the sample times of two systems disagree.
+SAMPLE_TIME_RTOL: float = 1e-9
+
+
+class PerformanceError(RcridError):
+    """The systems of a criterion do not fit together (sizes, sample times) or give no grid."""
+
+
+def default_grid(dt: float, n_base: int = 2000) -> np.ndarray:
+    """The default base grid: ``n_base`` log-spaced lines from 0.1 Hz to ``0.4995 / dt``."""
+    return np.geomspace(F_MIN_HZ, F_MAX_FS * (1.0 / float(dt)), n_base)
+
+
+def sample_time_of(*systems) -> float | None:
+    """The common ``dt`` of the python-control systems among ``systems`` (``None`` if none).
+
+    Raises
+    ------
+    PerformanceError
+        Two systems with different ``dt`` (relative difference above
+        :data:`SAMPLE_TIME_RTOL`), or a continuous-time one.
+    """
+    dt = None
+    for s in systems:
+        if not isinstance(s, control.LTI):
+            continue
+        if not control.isdtime(s, strict=True):
+            raise PerformanceError("performance: every system must be discrete-time with a "
+                                   f"numeric dt, got dt = {s.dt!r}")
+        d = float(s.dt)
+        if dt is None:
+            dt = d
+        elif not abs(d - dt) <= SAMPLE_TIME_RTOL * dt:
+            raise PerformanceError(f"performance: the systems have different sample times, "
+                                   f"{dt!r} s and {d!r} s")
+    return dt
+
+
+def _search_grid(f_hz, search: dict, *systems) -> dict:
+    """``search`` with the ``dt`` of ``systems`` for the default grid of :func:`peak_search`."""
+    dt = sample_time_of(*systems)
+    if f_hz is None and "dt" not in search:
+        if dt is None:
+            raise PerformanceError("performance: give f_hz when no system is a python-control "
+                                   "system (the default grid needs the sample time)")
+        search = {**search, "dt": dt}
+    return search
 
 
 def _frf(src, f: np.ndarray) -> np.ndarray:
@@ -91,6 +144,7 @@ def peak_search(
     n_peaks: int = 6,
     rounds: int = 4,
     points: int = 16,
+    dt: float | None = None,
 ) -> CriterionResult:
     """Maximum of a nonnegative function of frequency on a log grid refined near peaks.
 
@@ -99,7 +153,8 @@ def peak_search(
     fun : callable
         ``f_hz (n,) -> (n,)`` values.
     f_hz : numpy.ndarray, optional
-        Base grid (default: ``n_base`` log-spaced lines from 0.1 Hz to 0.4995 fs).
+        Base grid (default: :func:`default_grid`, ``n_base`` log-spaced lines from 0.1 Hz to
+        ``0.4995 / dt``).
     n_base : int
         Size of the default base grid.
     n_peaks : int
@@ -108,14 +163,22 @@ def peak_search(
         Refinement rounds; each places ``points`` lines between the neighbours of a peak.
     points : int
         Lines per peak per round.
+    dt : float, optional
+        Sample time [s] for the default grid (needed when ``f_hz`` is not given).
 
     Returns
     -------
     CriterionResult
         The maximum and the grid used.
+
+    Raises
+    ------
+    PerformanceError
+        Neither ``f_hz`` nor ``dt`` given.
     """
-    f = np.sort(np.asarray(f_hz, float)) if f_hz is not None else np.geomspace(
-        F_MIN_HZ, F_MAX_HZ, n_base)
+    if f_hz is None and dt is None:
+        raise PerformanceError("peak_search: give the grid f_hz or the sample time dt")
+    f = np.sort(np.asarray(f_hz, float)) if f_hz is not None else default_grid(dt, n_base)
     vals = np.asarray(fun(f), float)
     base = f.size
     for _ in range(rounds):
@@ -147,10 +210,21 @@ def peak_search(
 def _weighted_closed_loop(P: np.ndarray, C: np.ndarray, Wy, Wu, V2, V1) -> np.ndarray:
     """``W T(P, C) V`` per line, ``T = [P; I] (I + C P)^-1 [C, I]`` (2)."""
     nf, ny, nu = P.shape
+    _check_square(P=P, C=C, Wy=Wy, Wu=Wu, V2=V2, V1=V1)
     S = np.linalg.inv(np.eye(nu) + C @ P)  # (I + C P)^-1
     left = np.concatenate([Wy @ P @ S, Wu @ S], 1)
     right = np.concatenate([C @ V2, V1], 2)
     return left @ right
+
+
+def _check_square(**responses: np.ndarray) -> None:
+    """Every response ``(nf, p, p)`` with the ``p`` of the first one (``p`` axes)."""
+    (first, X0), *_ = responses.items()
+    p = X0.shape[1]
+    for name, X in responses.items():
+        if X.shape[1:] != (p, p):
+            raise PerformanceError(f"performance: {name} must be square {p} x {p} like "
+                                   f"{first}, got {' x '.join(map(str, X.shape[1:]))}")
 
 
 def criterion(P, C, weights, f_hz: np.ndarray | None = None, **search) -> CriterionResult:
@@ -164,7 +238,8 @@ def criterion(P, C, weights, f_hz: np.ndarray | None = None, **search) -> Criter
         With attributes ``Wy``, ``Wu``, ``V2``, ``V1`` (e.g. ``rcrid_nodes.weights.Weights``),
         each a system or callable.
     f_hz : numpy.ndarray, optional
-        Base grid (see :func:`peak_search`).
+        Base grid (see :func:`peak_search`; default up to just below ``0.5 / dt`` of the
+        systems).
     **search
         Passed to :func:`peak_search`.
 
@@ -172,7 +247,14 @@ def criterion(P, C, weights, f_hz: np.ndarray | None = None, **search) -> Criter
     -------
     CriterionResult
         ``J`` and the grid it was found on.
+
+    Raises
+    ------
+    PerformanceError
+        Systems of different sizes or sample times, or no grid.
     """
+    search = _search_grid(f_hz, search, P, C, *(getattr(weights, n)
+                                                for n in ("Wy", "Wu", "V2", "V1")))
 
     def fun(f: np.ndarray) -> np.ndarray:
         G = _weighted_closed_loop(_frf(P, f), _frf(C, f), _frf(weights.Wy, f),
@@ -206,6 +288,7 @@ def performance_lft(N_hat, D_hat, Nc, Dc, C, weights, f_hz: np.ndarray) -> LFT:
     f = np.atleast_1d(np.asarray(f_hz, float))
     Nh, Dh, nc, dc, Cf = (_frf(x, f) for x in (N_hat, D_hat, Nc, Dc, C))
     Wy, Wu, V2, V1 = (_frf(getattr(weights, n), f) for n in ("Wy", "Wu", "V2", "V1"))
+    _check_square(N_hat=Nh, D_hat=Dh, Nc=nc, Dc=dc)
     P_hat = Nh @ np.linalg.inv(Dh)
     A = _weighted_closed_loop(P_hat, Cf, Wy, Wu, V2, V1)
     nu = Dh.shape[1]
@@ -398,6 +481,11 @@ def worst_case_performance(
     PerformanceResult
         The three numbers with their grids.
 
+    Raises
+    ------
+    PerformanceError
+        Systems of different sizes or sample times, or no grid.
+
     Notes
     -----
     ``J_WC(w) = max_{sigma(Du) <= gamma} sigma_max(A + U Du E)`` by
@@ -405,6 +493,8 @@ def worst_case_performance(
     theorem turns it into mu with blocks ``Du`` and a full performance block).
     """
     gamma = _check_gamma(gamma)
+    search = _search_grid(f_hz, search, N_hat, D_hat, Nc, Dc, C, P_hat,
+                          *(getattr(weights, n) for n in ("Wy", "Wu", "V2", "V1")))
     defect = [0.0]
 
     def nominal(f: np.ndarray) -> np.ndarray:
