@@ -69,6 +69,7 @@ pattern gives identical numbers.
 from __future__ import annotations
 
 import functools
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
@@ -76,8 +77,19 @@ import control
 import numpy as np
 import scipy.linalg
 
-#: Sample time [s] (fs = 2.5 kHz).
+from rcrid_nodes.errors import RcridError
+
+#: Sample time [s] of the default stage (fs = 2.5 kHz).
 SAMPLE_TIME: float = 4e-4
+#: Shortest and longest accepted sample time [s] (40 kHz down to 10 Hz, docs/any_stage.md).
+MIN_SAMPLE_TIME: float = 25e-6
+MAX_SAMPLE_TIME: float = 0.1
+#: Most axes (inputs = outputs) of a plant.
+MAX_AXES: int = 8
+#: Most states of a plant given as matrices (:class:`StateSpaceStage`).
+MAX_PLANT_STATES: int = 200
+#: Most operating conditions of a plant given as matrices.
+MAX_CONDITIONS: int = 32
 
 #: Samples per noise block (random access granularity of :class:`NoiseSource`).
 NOISE_BLOCK: int = 4096
@@ -124,6 +136,77 @@ _CONDITION_PARAMETERS: dict[str, dict[str, tuple[float, ...] | float]] = {
 }
 
 
+class PlantError(RcridError):
+    """A true plant, its operating condition, schedule, noise or simulator input is invalid."""
+
+
+_AXIS_NAME = re.compile(r"[A-Za-z0-9_]+")
+
+
+def check_sample_time(sample_time: float, where: str) -> float:
+    """Check a sample time: whole nanoseconds within [MIN_SAMPLE_TIME, MAX_SAMPLE_TIME].
+
+    Parameters
+    ----------
+    sample_time : float
+        Sample time [s].
+    where : str
+        What the message names (``"stage 'siso'"``).
+
+    Returns
+    -------
+    float
+        The sample time as a float.
+
+    Raises
+    ------
+    PlantError
+        If it is not a finite number in range or not a whole number of nanoseconds.
+
+    """
+    if isinstance(sample_time, bool) or not isinstance(sample_time, (int, float, np.floating, np.integer)):
+        raise PlantError(f"{where}: sample_time must be a number [s], got {type(sample_time).__name__}")
+    ts = float(sample_time)
+    if not np.isfinite(ts) or not MIN_SAMPLE_TIME <= ts <= MAX_SAMPLE_TIME:
+        raise PlantError(f"{where}: sample_time must lie in [{MIN_SAMPLE_TIME:g}, {MAX_SAMPLE_TIME:g}] s, "
+                         f"got {ts!r}")
+    ns = ts * 1e9
+    if abs(ns - round(ns)) > 1e-3:
+        raise PlantError(f"{where}: sample_time {ts!r} s is not a whole number of nanoseconds")
+    return ts
+
+
+def check_axes(axes: Sequence[str], where: str) -> tuple[str, ...]:
+    """Check axis names: 1 to :data:`MAX_AXES` distinct names of ``[A-Za-z0-9_]+``.
+
+    Raises
+    ------
+    PlantError
+        If the list is empty, too long, has duplicates or a malformed name.
+
+    """
+    if isinstance(axes, str) or not isinstance(axes, Sequence):
+        raise PlantError(f"{where}: axes must be a list of names, got {type(axes).__name__}")
+    names = tuple(axes)
+    if not 1 <= len(names) <= MAX_AXES:
+        raise PlantError(f"{where}: axes must name 1 to {MAX_AXES} axes (MAX_AXES), got {len(names)}")
+    for a in names:
+        if not isinstance(a, str) or not _AXIS_NAME.fullmatch(a):
+            raise PlantError(f"{where}: axis name {a!r} must match [A-Za-z0-9_]+")
+    if len(set(names)) != len(names):
+        raise PlantError(f"{where}: axis names must be distinct, got {list(names)}")
+    return names
+
+
+def _find_condition(conditions: Sequence, name: str, stage_name: str):  # noqa: ANN202
+    for cond in conditions:
+        if cond.name == name:
+            return cond
+    known = tuple(c.name for c in conditions)
+    raise PlantError(f"unknown operating condition {name!r}; known: {known}"
+                     + ("" if stage_name == "wafer_stage" else f" (stage {stage_name!r})"))
+
+
 @dataclass(frozen=True)
 class FlexibleMode:
     """One rank-one flexible mode ``c b^T / (s^2 + 2 zeta w s + w^2)`` (nominal condition).
@@ -143,7 +226,7 @@ class FlexibleMode:
 
     Raises
     ------
-    ValueError
+    PlantError
         If a value is out of range or not finite.
 
     """
@@ -157,11 +240,11 @@ class FlexibleMode:
     def __post_init__(self) -> None:
         for name in ("frequency_hz", "zeta", "gain", "c_angle_deg", "b_angle_deg"):
             if not np.isfinite(getattr(self, name)):
-                raise ValueError(f"FlexibleMode.{name} must be finite, got {getattr(self, name)!r}")
+                raise PlantError(f"FlexibleMode.{name} must be finite, got {getattr(self, name)!r}")
         if self.frequency_hz <= 0 or self.gain <= 0:
-            raise ValueError(f"FlexibleMode: frequency_hz and gain must be positive, got {self}")
+            raise PlantError(f"FlexibleMode: frequency_hz and gain must be positive, got {self}")
         if not 0 < self.zeta < 1:
-            raise ValueError(f"FlexibleMode.zeta must lie in (0, 1), got {self.zeta!r}")
+            raise PlantError(f"FlexibleMode.zeta must lie in (0, 1), got {self.zeta!r}")
 
 
 @dataclass(frozen=True)
@@ -184,7 +267,7 @@ class OperatingCondition:
 
     Raises
     ------
-    ValueError
+    PlantError
         If a scale is not positive and finite or a rotation is not finite.
 
     """
@@ -198,9 +281,9 @@ class OperatingCondition:
     def __post_init__(self) -> None:
         scales = list(self.freq_scale) + list(self.zeta_scale or ()) + [self.coupling_scale]
         if not all(np.isfinite(v) and v > 0 for v in scales):
-            raise ValueError(f"OperatingCondition {self.name!r}: scales must be positive and finite")
+            raise PlantError(f"OperatingCondition {self.name!r}: scales must be positive and finite")
         if not all(np.isfinite(v) for v in self.b_rotation_deg):
-            raise ValueError(f"OperatingCondition {self.name!r}: rotations must be finite")
+            raise PlantError(f"OperatingCondition {self.name!r}: rotations must be finite")
 
     @property
     def frequency_shift(self) -> np.ndarray:
@@ -236,7 +319,7 @@ class ModalStage:
 
     Raises
     ------
-    ValueError
+    PlantError
         If the tables are inconsistent (a condition's length differs from the number of
         modes, duplicate names, no neutral ``nominal`` first), ``Minv`` is not positive
         definite under some condition, or a value is out of range.
@@ -258,36 +341,35 @@ class ModalStage:
         object.__setattr__(self, "modes", tuple(self.modes))
         object.__setattr__(self, "conditions", tuple(self.conditions))
         if len(self.mass) != 2 or not all(np.isfinite(m) and m > 0 for m in self.mass):
-            raise ValueError(f"{where}: mass must be two positive finite values, got {self.mass!r}")
+            raise PlantError(f"{where}: mass must be two positive finite values, got {self.mass!r}")
         if not np.isfinite(self.coupling):
-            raise ValueError(f"{where}: coupling must be finite, got {self.coupling!r}")
+            raise PlantError(f"{where}: coupling must be finite, got {self.coupling!r}")
         if int(self.delay_samples) != self.delay_samples or self.delay_samples < 0:
-            raise ValueError(f"{where}: delay_samples must be an integer >= 0")
-        if not np.isfinite(self.sample_time) or self.sample_time <= 0:
-            raise ValueError(f"{where}: sample_time must be positive, got {self.sample_time!r}")
+            raise PlantError(f"{where}: delay_samples must be an integer >= 0")
+        object.__setattr__(self, "sample_time", check_sample_time(self.sample_time, where))
         nyquist = 0.5 / self.sample_time
         for mode in self.modes:
             if mode.frequency_hz >= nyquist:
-                raise ValueError(f"{where}: mode at {mode.frequency_hz} Hz is not below Nyquist")
+                raise PlantError(f"{where}: mode at {mode.frequency_hz} Hz is not below Nyquist")
         names = self.condition_names
         if not names or names[0] != "nominal" or len(set(names)) != len(names):
-            raise ValueError(f"{where}: conditions need unique names, 'nominal' first, got {names}")
+            raise PlantError(f"{where}: conditions need unique names, 'nominal' first, got {names}")
         n_modes = len(self.modes)
         for cond in self.conditions:
             lengths = {len(cond.freq_scale), len(cond.b_rotation_deg),
                        n_modes if cond.zeta_scale is None else len(cond.zeta_scale)}
             if lengths != {n_modes}:
-                raise ValueError(f"{where}: condition {cond.name!r} must give one value per mode "
+                raise PlantError(f"{where}: condition {cond.name!r} must give one value per mode "
                                  f"({n_modes})")
             k = self.coupling * cond.coupling_scale
             if k * k >= 1.0 / (self.mass[0] * self.mass[1]):
-                raise ValueError(f"{where}: condition {cond.name!r}: rigid-body inverse mass is not "
+                raise PlantError(f"{where}: condition {cond.name!r}: rigid-body inverse mass is not "
                                  f"positive definite (coupling {k!r} 1/kg too large)")
         nominal = self.conditions[0]
         if (np.any(nominal.frequency_shift != 0) or any(r != 0 for r in nominal.b_rotation_deg)
                 or nominal.coupling_scale != 1 or (nominal.zeta_scale is not None
                                                    and any(v != 1 for v in nominal.zeta_scale))):
-            raise ValueError(f"{where}: condition 'nominal' must leave every parameter unchanged")
+            raise PlantError(f"{where}: condition 'nominal' must leave every parameter unchanged")
 
     @property
     def condition_names(self) -> tuple[str, ...]:
@@ -309,21 +391,26 @@ class ModalStage:
 
         Raises
         ------
-        ValueError
+        PlantError
             If the stage has no condition of that name.
 
         """
-        for cond in self.conditions:
-            if cond.name == name:
-                return cond
-        known = self.condition_names
-        raise ValueError(f"unknown operating condition {name!r}; known: {known}"
-                         + ("" if self.name == "wafer_stage" else f" (stage {self.name!r})"))
+        return _find_condition(self.conditions, name, self.name)
 
     @property
     def nstates(self) -> int:
         """Number of states of :func:`true_plant` (rigid, flexible and delay states)."""
         return 4 + 2 * len(self.modes) + 2 * int(self.delay_samples)
+
+    @property
+    def axes(self) -> tuple[str, ...]:
+        """Axis names ``("x", "y")``: a modal stage has two axes."""
+        return ("x", "y")
+
+    @property
+    def n_axes(self) -> int:
+        """Number of axes (inputs = outputs), 2."""
+        return 2
 
 
 def modal_stage(
@@ -364,7 +451,7 @@ def modal_stage(
 
     Raises
     ------
-    ValueError
+    PlantError
         If a table entry is missing, of the wrong length or out of range (see
         :class:`ModalStage`).
 
@@ -383,7 +470,7 @@ def modal_stage(
             return (float(value),) * n_modes
         out = tuple(float(v) for v in value)
         if len(out) != n_modes:
-            raise ValueError(f"modal_stage {name!r}: condition {cond!r}: {key} needs {n_modes} "
+            raise PlantError(f"modal_stage {name!r}: condition {cond!r}: {key} needs {n_modes} "
                              f"values, got {len(out)}")
         return out
 
@@ -396,7 +483,7 @@ def modal_stage(
     for cname, par in table.items():
         unknown = set(par) - {"freq_scale", "b_rotation", "zeta_scale", "coupling_scale"}
         if unknown or "freq_scale" not in par or "b_rotation" not in par:
-            raise ValueError(f"modal_stage {name!r}: condition {cname!r} needs freq_scale and "
+            raise PlantError(f"modal_stage {name!r}: condition {cname!r} needs freq_scale and "
                              f"b_rotation (optional zeta_scale, coupling_scale), got {sorted(par)}")
         zeta = par.get("zeta_scale")
         conds.append(OperatingCondition(
@@ -409,7 +496,7 @@ def modal_stage(
     rows = []
     for row in modes:
         if len(row) != 5:
-            raise ValueError(f"modal_stage {name!r}: a mode row is (f, zeta, gain, c angle, "
+            raise PlantError(f"modal_stage {name!r}: a mode row is (f, zeta, gain, c angle, "
                              f"b angle), got {tuple(row)!r}")
         rows.append(FlexibleMode(*(float(v) for v in row)))
     return ModalStage(name=name, mass=(float(mass[0]), float(mass[1])), coupling=float(coupling),
@@ -449,9 +536,150 @@ class NoiseConfig:
         for name in ("measurement_std", "disturbance_std"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
-                raise ValueError(f"NoiseConfig.{name} must be finite and >= 0, got {value!r}")
+                raise PlantError(f"NoiseConfig.{name} must be finite and >= 0, got {value!r}")
         if int(self.seed) != self.seed or self.seed < 0:
-            raise ValueError(f"NoiseConfig.seed must be a non-negative integer, got {self.seed!r}")
+            raise PlantError(f"NoiseConfig.seed must be a non-negative integer, got {self.seed!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class StateSpaceCondition:
+    """One operating condition of a :class:`StateSpaceStage`: its discrete matrices.
+
+    ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]``, ``u`` force-like inputs and
+    ``y`` the measured outputs, one per axis. Arrays are stored as read-only float copies.
+
+    Parameters
+    ----------
+    name : str
+        Condition name as used in experiment plans and schedules.
+    A, B, C, D : numpy.ndarray
+        ``nx x nx``, ``nx x n``, ``n x nx`` and ``n x n``; checked by the stage.
+
+    """
+
+    name: str
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class StateSpaceStage:
+    """A true plant given by its discrete state-space matrices per operating condition.
+
+    Usable wherever a :class:`ModalStage` is (``stage=`` of :func:`true_plant`,
+    :func:`true_plant_frf`, :class:`PlantSimulator`, :func:`simulate_closed_loop`): it
+    has ``name``, ``axes``, ``n_axes``, ``sample_time``, ``condition_names``,
+    ``condition(name)`` and ``nstates``. All conditions share the state coordinates
+    (the state is kept across a switch). A plant file (:mod:`sim_plant.plant_file`)
+    holds exactly these numbers.
+
+    Parameters
+    ----------
+    name : str
+        Name of the plant (for messages).
+    axes : sequence of str
+        Axis names, 1 to :data:`MAX_AXES`; ``n = len(axes)`` inputs and outputs.
+    sample_time : float
+        Sample time [s], whole nanoseconds in ``[MIN_SAMPLE_TIME, MAX_SAMPLE_TIME]``.
+    conditions : sequence of StateSpaceCondition
+        ``"nominal"`` first, unique names, at most :data:`MAX_CONDITIONS`; all with the
+        same ``nx`` (1 to :data:`MAX_PLANT_STATES`), finite matrices and ``D = 0`` (the
+        rig measures ``y[k]`` before ``u[k]`` is computed: the plant is strictly proper).
+    noise : NoiseConfig or None
+        The plant's own noise levels (a default for its users), ``None``: not given.
+    description : str
+        Free text (what the plant is, where the numbers come from).
+
+    Raises
+    ------
+    PlantError
+        Naming the stage, the condition and the matrix that is wrong.
+
+    """
+
+    name: str
+    axes: tuple[str, ...]
+    sample_time: float
+    conditions: tuple[StateSpaceCondition, ...]
+    noise: NoiseConfig | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        where = f"stage {self.name!r}"
+        object.__setattr__(self, "axes", check_axes(self.axes, where))
+        object.__setattr__(self, "sample_time", check_sample_time(self.sample_time, where))
+        conds = tuple(self.conditions)
+        names = [c.name for c in conds]
+        if not conds or names[0] != "nominal" or len(set(names)) != len(names):
+            raise PlantError(f"{where}: conditions need unique names, 'nominal' first, got {names}")
+        if len(conds) > MAX_CONDITIONS:
+            raise PlantError(f"{where}: {len(conds)} conditions, more than the limit of "
+                             f"{MAX_CONDITIONS} (MAX_CONDITIONS)")
+        n = len(self.axes)
+        nx = None
+        checked = []
+        for cond in conds:
+            if not isinstance(cond.name, str) or not _AXIS_NAME.fullmatch(cond.name):
+                raise PlantError(f"{where}: condition name {cond.name!r} must match [A-Za-z0-9_]+")
+            cw = f"{where}: condition {cond.name!r}"
+            mats = {}
+            for key in "ABCD":
+                try:
+                    m = np.array(getattr(cond, key), dtype=float)
+                except (TypeError, ValueError) as exc:
+                    raise PlantError(f"{cw}: {key} is not a matrix of numbers ({exc})") from None
+                if m.ndim != 2:
+                    raise PlantError(f"{cw}: {key} must be a matrix (list of rows), got {m.ndim} "
+                                     f"dimension(s)")
+                if not np.all(np.isfinite(m)):
+                    i, j = (int(v) for v in np.argwhere(~np.isfinite(m))[0])
+                    raise PlantError(f"{cw}: {key}[{i}][{j}] is not finite ({m[i, j]!r})")
+                m.flags.writeable = False
+                mats[key] = m
+            A, B, C, D = mats["A"], mats["B"], mats["C"], mats["D"]
+            if nx is None:
+                nx = A.shape[0]
+                if not 1 <= nx <= MAX_PLANT_STATES:
+                    raise PlantError(f"{cw}: A has {nx} states, need 1 to {MAX_PLANT_STATES} "
+                                     f"(MAX_PLANT_STATES)")
+            expected = {"A": (nx, nx), "B": (nx, n), "C": (n, nx), "D": (n, n)}
+            for key, shape in expected.items():
+                if mats[key].shape != shape:
+                    raise PlantError(f"{cw}: {key} has shape {mats[key].shape[0]} x "
+                                     f"{mats[key].shape[1]}, need {shape[0]} x {shape[1]} ({nx} "
+                                     f"states as in 'nominal', {n} axes)")
+            if np.any(D != 0):
+                raise PlantError(f"{cw}: D must be zero: y[k] is measured before u[k] is computed "
+                                 f"(a sampled plant with a zero-order hold is strictly proper)")
+            checked.append(StateSpaceCondition(cond.name, A, B, C, D))
+        object.__setattr__(self, "conditions", tuple(checked))
+        if self.noise is not None and not isinstance(self.noise, NoiseConfig):
+            raise PlantError(f"{where}: noise must be a NoiseConfig or None")
+
+    @property
+    def condition_names(self) -> tuple[str, ...]:
+        """Names of the operating conditions, ``"nominal"`` first."""
+        return tuple(c.name for c in self.conditions)
+
+    def condition(self, name: str) -> StateSpaceCondition:
+        """The operating condition called ``name`` (raises :class:`PlantError` if unknown)."""
+        return _find_condition(self.conditions, name, self.name)
+
+    @property
+    def n_axes(self) -> int:
+        """Number of axes (inputs = outputs)."""
+        return len(self.axes)
+
+    @property
+    def nstates(self) -> int:
+        """Number of states ``nx``."""
+        return int(self.conditions[0].A.shape[0])
+
+
+#: A true plant: modal (built from physical parameters) or given by its matrices.
+Stage = ModalStage | StateSpaceStage
 
 
 def _unit(angle_deg: float) -> np.ndarray:
@@ -479,37 +707,73 @@ def continuous_plant(condition: str = "nominal", *, stage: ModalStage = WAFER_ST
 
     Raises
     ------
-    ValueError
+    PlantError
         If ``condition`` is unknown.
 
     """
     par = stage.condition(condition)
     n_modes = len(stage.modes)
-    n = 4 + 2 * n_modes
-    A = np.zeros((n, n))
-    B = np.zeros((n, 2))
-    C = np.zeros((2, n))
-    # Rigid body in physical coordinates: p' = w_r (v / w_r), (v / w_r)' = Minv u / w_r.
     k = stage.coupling * float(par.coupling_scale)
     Minv = np.array([[1.0 / stage.mass[0], k], [k, 1.0 / stage.mass[1]]])
-    A[0:2, 2:4] = _W_RIGID * np.eye(2)
-    B[2:4, :] = Minv / _W_RIGID
-    C[:, 0:2] = np.eye(2)
     zeta_scale = par.zeta_scale or (1.0,) * n_modes
+    rows = []
     for i, mode in enumerate(stage.modes):
         wr = 2 * np.pi * mode.frequency_hz  # nominal frequency fixes the state scaling
-        w = wr * float(par.freq_scale[i])
-        zeta = mode.zeta * zeta_scale[i]
-        j = 4 + 2 * i
+        g = np.sqrt(mode.gain)
+        rows.append((wr, wr * float(par.freq_scale[i]), mode.zeta * zeta_scale[i],
+                     g * _unit(mode.c_angle_deg),
+                     g * _unit(mode.b_angle_deg + float(par.b_rotation_deg[i]))))
+    A, B, C = modal_continuous(Minv, rows)
+    return control.ss(A, B, C, np.zeros((2, 2)))
+
+
+def modal_continuous(
+    inverse_mass: np.ndarray,
+    modes: Sequence[tuple[float, float, float, np.ndarray, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Continuous modal model of an ``n``-axis stage, ``(A, B, C)`` (module docstring, "Model").
+
+    ``P(s) = Minv / s^2 + sum_i c_i b_i^T / (s^2 + 2 zeta_i w_i s + w_i^2)`` in the
+    scaled coordinates ``x = 1e3 * [p, v / w_r, q_1, q_1' / wr_1, ...]`` (``p``, ``v``
+    one entry per axis).
+
+    Parameters
+    ----------
+    inverse_mass : numpy.ndarray
+        Rigid-body inverse mass ``Minv`` [1/kg], ``n x n``.
+    modes : sequence of (wr, w, zeta, c, b)
+        Per flexible mode: the frequency fixing the state scaling ``wr`` (the nominal
+        one, so every condition shares the coordinates) [rad/s], the natural frequency
+        ``w`` [rad/s], the damping ratio, the output shape ``c`` and input shape ``b``
+        (``n`` entries each; the residue is ``c b^T`` [1/kg]).
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        ``A`` (``2 n + 2 m`` square), ``B`` (``2 n + 2 m`` x ``n``), ``C`` (``n`` x
+        ``2 n + 2 m``); ``D = 0``.
+
+    """
+    Minv = np.asarray(inverse_mass, dtype=float)
+    n = Minv.shape[0]
+    nx = 2 * n + 2 * len(modes)
+    A = np.zeros((nx, nx))
+    B = np.zeros((nx, n))
+    C = np.zeros((n, nx))
+    # Rigid body in physical coordinates: p' = w_r (v / w_r), (v / w_r)' = Minv u / w_r.
+    A[0:n, n:2 * n] = _W_RIGID * np.eye(n)
+    B[n:2 * n, :] = Minv / _W_RIGID
+    C[:, 0:n] = np.eye(n)
+    for i, (wr, w, zeta, c, b) in enumerate(modes):
+        j = 2 * n + 2 * i
         # q' = wr (q' / wr);  (q' / wr)' = (-w^2 q - 2 zeta w q' + b^T u) / wr
         A[j, j + 1] = wr
         A[j + 1, j] = -(w**2) / wr
         A[j + 1, j + 1] = -2 * zeta * w
-        g = np.sqrt(mode.gain)
-        B[j + 1, :] = g * _unit(mode.b_angle_deg + float(par.b_rotation_deg[i])) / wr
-        C[:, j] = g * _unit(mode.c_angle_deg)
+        B[j + 1, :] = np.asarray(b, dtype=float) / wr
+        C[:, j] = np.asarray(c, dtype=float)
     s = _STATE_SCALE
-    return control.ss(A, B * s, C / s, np.zeros((2, 2)))
+    return A, B * s, C / s
 
 
 @functools.lru_cache(maxsize=256)
@@ -520,16 +784,49 @@ def _zoh(condition: str, stage: ModalStage) -> tuple[np.ndarray, np.ndarray, np.
     costly step of building a plant (milliseconds when BLAS threads contend).
     """
     pc = continuous_plant(condition, stage=stage)
-    n = pc.nstates
-    # Exact ZOH through the matrix exponential of [[A, B], [0, 0]].
-    M = np.zeros((n + 2, n + 2))
-    M[:n, :n] = pc.A
-    M[:n, n:] = pc.B
-    E = scipy.linalg.expm(M * stage.sample_time)
-    out = (E[:n, :n].copy(), E[:n, n:].copy(), np.array(pc.C, dtype=float))
+    out = (*zoh(np.asarray(pc.A), np.asarray(pc.B), stage.sample_time), np.array(pc.C, dtype=float))
     for m in out:
         m.flags.writeable = False
     return out
+
+
+def zoh(A: np.ndarray, B: np.ndarray, sample_time: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation ``(Phi, Gamma)`` of ``x' = A x + B u``.
+
+    Through the matrix exponential of ``[[A, B], [0, 0]] Ts``.
+    """
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    E = scipy.linalg.expm(M * sample_time)
+    return E[:n, :n].copy(), E[:n, n:].copy()
+
+
+def with_input_delay(Phi: np.ndarray, Gamma: np.ndarray, C: np.ndarray,
+                     delay_samples: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Discrete ``(A, B, C, D)`` of ``(Phi, Gamma, C)`` behind ``d`` samples of input delay.
+
+    The force computed at ``k`` acts from ``k + d`` on. Delay states ``[u[k-d], ...,
+    u[k-1]]`` follow the model's states: the first drives ``Gamma``, the last is loaded
+    with ``u[k]``. With ``d >= 1`` the input rows and the output columns of the result
+    are disjoint (``C B = 0`` exactly, see :attr:`PlantSimulator.input_delayed`).
+    """
+    n = Phi.shape[0]
+    m = Gamma.shape[1]
+    nd = m * int(delay_samples)
+    Ad = np.zeros((n + nd, n + nd))
+    Ad[:n, :n] = Phi
+    Bd = np.zeros((n + nd, m))
+    if nd:
+        Ad[:n, n:n + m] = Gamma
+        Ad[n:n + nd - m, n + m:] = np.eye(nd - m)
+        Bd[n + nd - m:, :] = np.eye(m)
+    else:
+        Bd[:n, :] = Gamma
+    Cd = np.zeros((C.shape[0], n + nd))
+    Cd[:, :n] = C
+    return Ad, Bd, Cd, np.zeros((C.shape[0], m))
 
 
 def _modal_blocks(stage: ModalStage) -> np.ndarray:
@@ -544,7 +841,7 @@ def _modal_blocks(stage: ModalStage) -> np.ndarray:
     return np.array(rigid + flex, dtype=int)
 
 
-def true_plant(condition: str = "nominal", *, stage: ModalStage = WAFER_STAGE) -> control.StateSpace:
+def true_plant(condition: str = "nominal", *, stage: Stage = WAFER_STAGE) -> control.StateSpace:
     """Discrete-time true plant: ZOH model plus the computational input delay.
 
     Parameters
@@ -552,7 +849,7 @@ def true_plant(condition: str = "nominal", *, stage: ModalStage = WAFER_STAGE) -
     condition : str
         Operating condition, one of ``stage.condition_names`` (:data:`CONDITIONS` for
         the default stage).
-    stage : ModalStage
+    stage : ModalStage or StateSpaceStage
         The plant, default :data:`WAFER_STAGE`.
 
     Returns
@@ -560,11 +857,12 @@ def true_plant(condition: str = "nominal", *, stage: ModalStage = WAFER_STAGE) -
     control.StateSpace
         ``stage.nstates``-state discrete system (20 states and ``dt = SAMPLE_TIME`` for
         the default stage), 2 inputs (force [N]), 2 outputs (position [m]), ``D = 0``.
-        All conditions share the state coordinates.
+        All conditions share the state coordinates. For a :class:`StateSpaceStage` its
+        matrices of ``condition`` as given (``n`` inputs and outputs).
 
     Raises
     ------
-    ValueError
+    PlantError
         If ``condition`` is unknown.
 
     Examples
@@ -574,27 +872,16 @@ def true_plant(condition: str = "nominal", *, stage: ModalStage = WAFER_STAGE) -
     (20, 0.0004)
 
     """
+    if isinstance(stage, StateSpaceStage):
+        c = stage.condition(condition)
+        return control.ss(c.A, c.B, c.C, c.D, stage.sample_time)
     Phi, Gamma, Cc = _zoh(condition, stage)
-    n = Phi.shape[0]
-    nd = 2 * int(stage.delay_samples)
-    # Computational delay: the force computed at k acts from k+d on. Delay states
-    # [u[k-d], ..., u[k-1]]: the first drives the ZOH model, the last is loaded with u[k].
-    Ad = np.zeros((n + nd, n + nd))
-    Ad[:n, :n] = Phi
-    Bd = np.zeros((n + nd, 2))
-    if nd:
-        Ad[:n, n:n + 2] = Gamma
-        Ad[n:n + nd - 2, n + 2:] = np.eye(nd - 2)
-        Bd[n + nd - 2:, :] = np.eye(2)
-    else:
-        Bd[:n, :] = Gamma
-    Cd = np.zeros((2, n + nd))
-    Cd[:, :n] = Cc
-    return control.ss(Ad, Bd, Cd, np.zeros((2, 2)), stage.sample_time)
+    # Computational delay: the force computed at k acts from k+d on.
+    return control.ss(*with_input_delay(Phi, Gamma, Cc, stage.delay_samples), stage.sample_time)
 
 
 def true_plant_frf(f_hz: np.ndarray, condition: str = "nominal", *,
-                   stage: ModalStage = WAFER_STAGE) -> np.ndarray:
+                   stage: Stage = WAFER_STAGE) -> np.ndarray:
     """Frequency response of :func:`true_plant` at ``z = exp(j 2 pi f Ts)``.
 
     Parameters
@@ -604,17 +891,17 @@ def true_plant_frf(f_hz: np.ndarray, condition: str = "nominal", *,
         is a pole).
     condition : str
         Operating condition, one of ``stage.condition_names``.
-    stage : ModalStage
+    stage : ModalStage or StateSpaceStage
         The plant, default :data:`WAFER_STAGE`.
 
     Returns
     -------
     numpy.ndarray
-        Complex array of shape ``(nf, 2, 2)``.
+        Complex array of shape ``(nf, n, n)`` (``n = stage.n_axes``).
 
     Raises
     ------
-    ValueError
+    PlantError
         If ``condition`` is unknown or a frequency is not in ``(0, fs/2]``.
 
     Notes
@@ -625,13 +912,17 @@ def true_plant_frf(f_hz: np.ndarray, condition: str = "nominal", *,
     from the block's eigenvalues; the delay is the factor ``z^-d``. This costs
     ``O(nf n_blocks)`` instead of one ``n x n`` solve per frequency (50,000 frequencies
     of the 20-state default stage in a few milliseconds) and agrees with the resolvent
-    of :func:`true_plant` to rounding.
+    of :func:`true_plant` to rounding. A :class:`StateSpaceStage` is evaluated through
+    :func:`ss_frf` (complex Schur form of ``A``).
 
     """
     f = np.atleast_1d(np.asarray(f_hz, dtype=float))
     nyquist = 0.5 / stage.sample_time
     if np.any(~np.isfinite(f)) or np.any(f <= 0) or np.any(f > nyquist):
-        raise ValueError(f"true_plant_frf: frequencies must lie in (0, {nyquist:g}] Hz")
+        raise PlantError(f"true_plant_frf: frequencies must lie in (0, {nyquist:g}] Hz")
+    if isinstance(stage, StateSpaceStage):
+        c = stage.condition(condition)
+        return ss_frf(c.A, c.B, c.C, c.D, np.exp(2j * np.pi * f * stage.sample_time))
     Phi, Gamma, Cc = _zoh(condition, stage)
     blocks = _modal_blocks(stage)
     Pb = Phi[blocks[:, :, None], blocks[:, None, :]]  # (nb, 2, 2) diagonal blocks
@@ -649,35 +940,63 @@ def true_plant_frf(f_hz: np.ndarray, condition: str = "nominal", *,
     return G * (z ** -int(stage.delay_samples))[:, None, None]
 
 
-class NoiseSource:
-    """Deterministic, randomly accessible noise streams.
+def ss_frf(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``C (zI - A)^-1 B + D`` of a discrete state-space system, shape ``(nf, p, m)``.
 
-    Sample ``k`` has the row ``[ny_x, ny_y, d_x, d_y]``: measurement noise [m] and
-    input disturbance [N]. Block ``b`` holds samples ``b * NOISE_BLOCK`` to
-    ``(b + 1) * NOISE_BLOCK - 1`` and is drawn from ``np.random.default_rng([seed, b])``
-    as a standard normal ``(NOISE_BLOCK, 4)`` array scaled per column, so every
-    access pattern returns identical numbers.
+    Through the complex Schur form ``A = U T U^H``: ``(zI - T)`` is triangular, so the
+    solve is a back substitution vectorised over ``z`` (backward stable also for the
+    Jordan blocks of rigid-body poles at ``z = 1``, no ``n x n`` matrix per frequency).
+    """
+    A, B, C, D = (np.asarray(m, float) for m in (A, B, C, D))
+    z = np.atleast_1d(np.asarray(z, dtype=complex))
+    n = A.shape[0]
+    if n == 0:
+        return np.broadcast_to(D.astype(complex), (z.size,) + D.shape).copy()
+    T, U = scipy.linalg.schur(A, output="complex")
+    Bt = U.conj().T @ B
+    X = np.empty((z.size, n, B.shape[1]), dtype=complex)
+    for i in range(n - 1, -1, -1):
+        rhs = Bt[i][None, :] + np.einsum("j,fjm->fm", T[i, i + 1:], X[:, i + 1:, :])
+        X[:, i, :] = rhs / (z - T[i, i])[:, None]
+    return np.einsum("pi,fim->fpm", C @ U, X) + D
+
+
+class NoiseSource:
+    """Deterministic, randomly accessible noise streams for ``n`` axes.
+
+    Sample ``k`` has the row ``[ny_1, ..., ny_n, d_1, ..., d_n]``: measurement noise
+    [m] and input disturbance [N] (``[ny_x, ny_y, d_x, d_y]`` for two axes). Block ``b``
+    holds samples ``b * NOISE_BLOCK`` to ``(b + 1) * NOISE_BLOCK - 1`` and is drawn from
+    ``np.random.default_rng([seed, b])`` as a standard normal ``(NOISE_BLOCK, 2 n)``
+    array scaled per column, so every access pattern returns identical numbers.
 
     Parameters
     ----------
     noise : NoiseConfig
         Levels and seed.
+    n_axes : int
+        Number of axes ``n`` (1 to :data:`MAX_AXES`), default 2.
+
+    Raises
+    ------
+    PlantError
+        If ``n_axes`` is out of range.
 
     """
 
-    def __init__(self, noise: NoiseConfig = NoiseConfig()) -> None:
+    def __init__(self, noise: NoiseConfig = NoiseConfig(), n_axes: int = 2) -> None:
+        if isinstance(n_axes, bool) or int(n_axes) != n_axes or not 1 <= n_axes <= MAX_AXES:
+            raise PlantError(f"NoiseSource: n_axes must be an integer from 1 to {MAX_AXES}, got {n_axes!r}")
         self.noise = noise
-        self._scale = np.array(
-            [noise.measurement_std, noise.measurement_std, noise.disturbance_std,
-             noise.disturbance_std]
-        )
+        self.n_axes = int(n_axes)
+        self._scale = np.array([noise.measurement_std] * self.n_axes + [noise.disturbance_std] * self.n_axes)
         self._cache: dict[int, np.ndarray] = {}
 
     def _block(self, b: int) -> np.ndarray:
         blk = self._cache.get(b)
         if blk is None:
             rng = np.random.default_rng([int(self.noise.seed), int(b)])
-            blk = rng.standard_normal((NOISE_BLOCK, 4)) * self._scale
+            blk = rng.standard_normal((NOISE_BLOCK, 2 * self.n_axes)) * self._scale
             if len(self._cache) >= 4:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[b] = blk
@@ -696,18 +1015,18 @@ class NoiseSource:
         Returns
         -------
         numpy.ndarray
-            Array of shape ``(count, 4)``: ``[ny_x, ny_y, d_x, d_y]``.
+            Array of shape ``(count, 2 n)``: ``[ny_1, ..., ny_n, d_1, ..., d_n]``.
 
         Raises
         ------
-        ValueError
+        PlantError
             If ``k0`` or ``count`` is negative.
 
         """
         k0, count = int(k0), int(count)
         if k0 < 0 or count < 0:
-            raise ValueError(f"NoiseSource.values: need k0 >= 0 and count >= 0, got {k0}, {count}")
-        out = np.empty((count, 4))
+            raise PlantError(f"NoiseSource.values: need k0 >= 0 and count >= 0, got {k0}, {count}")
+        out = np.empty((count, 2 * self.n_axes))
         k, done = k0, 0
         while done < count:
             b, off = divmod(k, NOISE_BLOCK)
@@ -718,18 +1037,18 @@ class NoiseSource:
         return out
 
     def row(self, k: int) -> np.ndarray:
-        """Noise row of sample ``k`` (shape ``(4,)``), fast path for per-sample use."""
+        """Noise row of sample ``k`` (shape ``(2 n,)``), fast path for per-sample use."""
         b, off = divmod(int(k), NOISE_BLOCK)
         return self._block(b)[off]
 
 
-def _check_schedule(schedule: Sequence[tuple[int, str]], stage: ModalStage) -> list[tuple[int, str]]:
+def _check_schedule(schedule: Sequence[tuple[int, str]], stage: Stage) -> list[tuple[int, str]]:
     sched = [(int(k), str(c)) for k, c in schedule]
     if not sched or sched[0][0] != 0:
-        raise ValueError("schedule must start at sample 0, e.g. ((0, 'nominal'),)")
+        raise PlantError("schedule must start at sample 0, e.g. ((0, 'nominal'),)")
     for (k_prev, _), (k_next, _) in zip(sched, sched[1:], strict=False):
         if k_next <= k_prev:
-            raise ValueError(f"schedule start samples must increase strictly, got {k_prev}, {k_next}")
+            raise PlantError(f"schedule start samples must increase strictly, got {k_prev}, {k_next}")
     for _, c in sched:
         stage.condition(c)
     return sched
@@ -747,13 +1066,13 @@ class PlantSimulator:
     schedule : sequence of (int, str)
         ``(start_sample, condition)`` pairs, first start 0, strictly increasing.
     noise : NoiseConfig
-        Noise levels and seed.
-    stage : ModalStage
-        The plant, default :data:`WAFER_STAGE`.
+        Noise levels and seed (:class:`NoiseSource` with ``stage.n_axes`` channels).
+    stage : ModalStage or StateSpaceStage
+        The plant, default :data:`WAFER_STAGE`; ``n = stage.n_axes`` inputs and outputs.
 
     Raises
     ------
-    ValueError
+    PlantError
         If the schedule is malformed or names a condition the stage does not have.
 
     Attributes
@@ -770,12 +1089,13 @@ class PlantSimulator:
         schedule: Sequence[tuple[int, str]] = ((0, "nominal"),),
         noise: NoiseConfig = NoiseConfig(),
         *,
-        stage: ModalStage = WAFER_STAGE,
+        stage: Stage = WAFER_STAGE,
     ) -> None:
         self.stage = stage
+        self.n_axes = stage.n_axes
         self._schedule = _check_schedule(schedule, stage)
         self._systems = {c: true_plant(c, stage=stage) for _, c in self._schedule}
-        self._noise = NoiseSource(noise)
+        self._noise = NoiseSource(noise, self.n_axes)
         self._starts = {k: c for k, c in self._schedule}
         self.k = 0
         self.x = np.zeros(self._systems[self._schedule[0][1]].nstates)
@@ -789,18 +1109,23 @@ class PlantSimulator:
         self._C = np.asarray(sys.C)
 
     def output(self) -> np.ndarray:
-        """Measured position ``y[k]`` [m], shape ``(2,)``."""
-        return self._C @ self.x + self._noise.row(self.k)[:2]
+        """Measured position ``y[k]`` [m], shape ``(n,)``."""
+        return self._C @ self.x + self._noise.row(self.k)[:self.n_axes]
 
     @property
     def input_delayed(self) -> bool:
-        """True when ``y[k+1]`` does not depend on ``u[k]``.
+        """True when ``y[k+1]`` does not depend on ``u[k]``, and :meth:`next_output` is exact.
 
-        ``C_i B_j = 0`` exactly for the matrices of every pair of conditions in the
-        schedule (a switch at ``k + 1`` included): the stage's one-sample input delay.
+        No state is both driven by the input and read by the output: the nonzero rows of
+        every ``B_j`` and the nonzero columns of every ``C_i`` of the schedule's conditions
+        (a switch at ``k + 1`` included) are disjoint. Then ``C_i B_j = 0`` exactly (a
+        one-sample input delay) and, which a product that merely cancels to zero would
+        not give, ``C (A x + B v)`` equals ``C (A x)`` bit for bit.
         """
         systems = list(self._systems.values())
-        return all(not np.any(np.asarray(a.C) @ np.asarray(b.B)) for a in systems for b in systems)
+        driven = np.any([np.any(np.asarray(s.B) != 0, axis=1) for s in systems], axis=0)
+        read = np.any([np.any(np.asarray(s.C) != 0, axis=0) for s in systems], axis=0)
+        return not np.any(driven & read)
 
     def next_output(self) -> np.ndarray:
         """``y[k+1]`` [m] before ``u[k]`` is known (requires :attr:`input_delayed`).
@@ -813,7 +1138,8 @@ class PlantSimulator:
         """
         nxt = self._starts.get(self.k + 1)
         C = np.asarray(self._systems[nxt].C) if nxt is not None else self._C
-        return C @ (self._A @ self.x + self._B @ np.zeros(2)) + self._noise.row(self.k + 1)[:2]
+        n = self.n_axes
+        return C @ (self._A @ self.x + self._B @ np.zeros(n)) + self._noise.row(self.k + 1)[:n]
 
     def step(self, u: np.ndarray) -> None:
         """Apply the force ``u[k]`` [N] and advance to sample ``k + 1``.
@@ -821,18 +1147,19 @@ class PlantSimulator:
         Parameters
         ----------
         u : array_like
-            Force of sample ``k``, shape ``(2,)``.
+            Force of sample ``k``, shape ``(n,)``.
 
         Raises
         ------
-        ValueError
-            If ``u`` does not have two finite entries.
+        PlantError
+            If ``u`` does not have ``n`` finite entries.
 
         """
+        n = self.n_axes
         u = np.asarray(u, dtype=float).reshape(-1)
-        if u.shape != (2,) or not np.all(np.isfinite(u)):
-            raise ValueError(f"PlantSimulator.step: u[{self.k}] must be 2 finite forces, got {u}")
-        d = self._noise.row(self.k)[2:]
+        if u.shape != (n,) or not np.all(np.isfinite(u)):
+            raise PlantError(f"PlantSimulator.step: u[{self.k}] must be {n} finite forces, got {u}")
+        d = self._noise.row(self.k)[n:]
         self.x = self._A @ self.x + self._B @ (u + d)
         self.k += 1
         nxt = self._starts.get(self.k)
@@ -841,20 +1168,24 @@ class PlantSimulator:
 
 
 def _closed_loop(plant: control.StateSpace, controller: control.StateSpace) -> control.StateSpace:
-    """Closed loop from ``[r2, r1, d, ny]`` (8) to ``[y, u]`` (4), plant states first."""
-    n = plant.nstates
-    p_aug = control.ss(plant.A, np.hstack([plant.B, plant.B]), plant.C, np.zeros((2, 4)),
-                       plant.dt, inputs=["u[0]", "u[1]", "d[0]", "d[1]"], outputs=["yc[0]", "yc[1]"],
-                       states=[f"p{i}" for i in range(n)], name="plant")
+    """Closed loop from ``[r2, r1, d, ny]`` (4 n) to ``[y, u]`` (2 n), plant states first."""
+    n = plant.ninputs
+
+    def sig(name: str) -> list[str]:
+        return [f"{name}[{i}]" for i in range(n)]
+
+    p_aug = control.ss(plant.A, np.hstack([plant.B, plant.B]), plant.C, np.zeros((n, 2 * n)),
+                       plant.dt, inputs=sig("u") + sig("d"), outputs=sig("yc"),
+                       states=[f"p{i}" for i in range(plant.nstates)], name="plant")
     ctrl = control.ss(controller.A, controller.B, controller.C, controller.D, plant.dt,
-                      inputs=["e[0]", "e[1]"], outputs=["v[0]", "v[1]"], name="ctrl")
-    y_sum = control.summing_junction(["yc", "n"], "y", dimension=2, dt=plant.dt, name="ysum")
-    e_sum = control.summing_junction(["r2", "-y"], "e", dimension=2, dt=plant.dt, name="esum")
-    u_sum = control.summing_junction(["r1", "v"], "u", dimension=2, dt=plant.dt, name="usum")
+                      inputs=sig("e"), outputs=sig("v"), name="ctrl")
+    y_sum = control.summing_junction(["yc", "n"], "y", dimension=n, dt=plant.dt, name="ysum")
+    e_sum = control.summing_junction(["r2", "-y"], "e", dimension=n, dt=plant.dt, name="esum")
+    u_sum = control.summing_junction(["r1", "v"], "u", dimension=n, dt=plant.dt, name="usum")
     return control.interconnect(
         [p_aug, ctrl, y_sum, e_sum, u_sum],
-        inplist=["r2[0]", "r2[1]", "r1[0]", "r1[1]", "d[0]", "d[1]", "n[0]", "n[1]"],
-        outlist=["y[0]", "y[1]", "u[0]", "u[1]"],
+        inplist=sig("r2") + sig("r1") + sig("d") + sig("n"),
+        outlist=sig("y") + sig("u"),
         dt=plant.dt,
     )
 
@@ -865,7 +1196,7 @@ def simulate_closed_loop(
     schedule: Sequence[tuple[int, str]] = ((0, "nominal"),),
     noise: NoiseConfig = NoiseConfig(),
     *,
-    stage: ModalStage = WAFER_STAGE,
+    stage: Stage = WAFER_STAGE,
 ) -> dict[str, np.ndarray]:
     """Offline closed-loop simulation ``u = r1 + C (r2 - y)``, ``y = P (u + d) + ny``.
 
@@ -876,45 +1207,48 @@ def simulate_closed_loop(
     Parameters
     ----------
     controller : control.StateSpace
-        Discrete feedback controller (``dt = stage.sample_time``), input ``e = r2 - y`` (2),
-        output the feedback force (2).
+        Discrete feedback controller (``dt = stage.sample_time``), input ``e = r2 - y``
+        (``n``), output the feedback force (``n``).
     r : numpy.ndarray
-        References, shape ``(N, 4)``, columns ``[r2_x, r2_y, r1_x, r1_y]``.
+        References, shape ``(N, 2 n)``, columns ``[r2; r1]`` per axis
+        (``[r2_x, r2_y, r1_x, r1_y]`` for two axes).
     schedule : sequence of (int, str)
         ``(start_sample, condition)`` pairs as for :class:`PlantSimulator`.
     noise : NoiseConfig
         Noise levels and seed (same streams as :class:`PlantSimulator`).
-    stage : ModalStage
-        The plant, default :data:`WAFER_STAGE`.
+    stage : ModalStage or StateSpaceStage
+        The plant, default :data:`WAFER_STAGE`; ``n = stage.n_axes``.
 
     Returns
     -------
     dict of str to numpy.ndarray
-        ``{"y": (N, 2), "u": (N, 2)}``; ``u`` is the commanded force before the
+        ``{"y": (N, n), "u": (N, n)}``; ``u`` is the commanded force before the
         disturbance is added.
 
     Raises
     ------
-    ValueError
-        If ``r`` has the wrong shape, the controller is not a 2x2 system at the stage's
-        sample time, or the schedule is malformed.
+    PlantError
+        If ``r`` has the wrong shape, the controller is not an ``n x n`` system at the
+        stage's sample time, or the schedule is malformed.
 
     """
+    n = stage.n_axes
     r = np.asarray(r, dtype=float)
-    if r.ndim != 2 or r.shape[1] != 4:
-        raise ValueError(f"simulate_closed_loop: r must have shape (N, 4), got {r.shape}")
-    if controller.ninputs != 2 or controller.noutputs != 2:
-        raise ValueError("simulate_closed_loop: controller must be 2x2")
+    if r.ndim != 2 or r.shape[1] != 2 * n:
+        raise PlantError(f"simulate_closed_loop: r must have shape (N, {2 * n}), got {r.shape}")
+    if controller.ninputs != n or controller.noutputs != n:
+        raise PlantError(f"simulate_closed_loop: controller must be {n}x{n} (stage {stage.name!r}), "
+                         f"got {controller.noutputs}x{controller.ninputs}")
     ts = stage.sample_time
     if not control.isdtime(controller, strict=True) or not np.isclose(controller.dt, ts):
-        raise ValueError(f"simulate_closed_loop: controller dt must be {ts}")
+        raise PlantError(f"simulate_closed_loop: controller dt must be {ts}")
     sched = _check_schedule(schedule, stage)
     n_total = r.shape[0]
-    nz = NoiseSource(noise).values(0, n_total)
+    nz = NoiseSource(noise, n).values(0, n_total)
     # Closed-loop inputs [r2, r1, d, ny]
-    w = np.hstack([r, nz[:, 2:], nz[:, :2]])
-    y = np.empty((n_total, 2))
-    u = np.empty((n_total, 2))
+    w = np.hstack([r, nz[:, n:], nz[:, :n]])
+    y = np.empty((n_total, n))
+    u = np.empty((n_total, n))
     x0 = None
     bounds = [k for k, _ in sched if k < n_total] + [n_total]
     for (k0, cond), k1 in zip(sched, bounds[1:], strict=False):
@@ -925,11 +1259,11 @@ def simulate_closed_loop(
         k_end = min(k1 + 1, n_total)
         seg = w[k0:k_end]
         if k_end == k1:  # last segment: pad with zeros, the padded output is discarded
-            seg = np.vstack([seg, np.zeros((1, 8))])
+            seg = np.vstack([seg, np.zeros((1, 4 * n))])
         t = np.arange(seg.shape[0]) * ts
         resp = control.forced_response(cl, T=t, U=seg.T, X0=x0, return_x=True)
         out = np.asarray(resp.outputs).T
-        y[k0:k1] = out[: k1 - k0, :2]
-        u[k0:k1] = out[: k1 - k0, 2:]
+        y[k0:k1] = out[: k1 - k0, :n]
+        u[k0:k1] = out[: k1 - k0, n:]
         x0 = np.asarray(resp.states)[:, k1 - k0]
     return {"y": y, "u": u}

@@ -37,7 +37,6 @@ from dataclasses import dataclass, field
 
 import control
 import numpy as np
-import scipy.linalg
 
 from sim_plant.model import (
     SAMPLE_TIME,
@@ -45,11 +44,20 @@ from sim_plant.model import (
     FlexibleMode,
     ModalStage,
     NoiseConfig,
+    PlantError,
+    Stage,
+    StateSpaceCondition,
+    StateSpaceStage,
     _modal_blocks,
     _zoh,
+    check_axes,
+    modal_continuous,
     modal_stage,
+    ss_frf,
     true_plant,
     true_plant_frf,
+    with_input_delay,
+    zoh,
 )
 
 #: Refinement of :func:`dense_frequency_grid`: points spaced ``d / REFINE_DIVISOR`` in angle...
@@ -125,12 +133,12 @@ class ZooVariant:
 # ---------------------------------------------------------------------------------------
 
 
-def plant_poles(stage: ModalStage = WAFER_STAGE, condition: str = "nominal") -> np.ndarray:
+def plant_poles(stage: Stage = WAFER_STAGE, condition: str = "nominal") -> np.ndarray:
     """Discrete-time poles of :func:`~sim_plant.model.true_plant` (all of them).
 
     Parameters
     ----------
-    stage : ModalStage
+    stage : ModalStage or StateSpaceStage
         The plant.
     condition : str
         One of ``stage.condition_names``.
@@ -150,34 +158,40 @@ def plant_poles(stage: ModalStage = WAFER_STAGE, condition: str = "nominal") -> 
     -----
     Computed from the 2 x 2 diagonal blocks of the ZOH transition matrix, not from the
     eigenvalues of the whole ``A`` (whose Jordan blocks at ``z = 1`` would scatter the
-    rigid-body poles by ``sqrt(eps)``).
+    rigid-body poles by ``sqrt(eps)``). A :class:`~sim_plant.model.StateSpaceStage` has
+    no known structure: its poles are the eigenvalues of ``A`` (rigid-body poles
+    scattered by about ``sqrt(eps)`` around 1).
 
     """
+    if isinstance(stage, StateSpaceStage):
+        return np.linalg.eigvals(stage.condition(condition).A).astype(complex)
     Phi, _, _ = _zoh(condition, stage)
     blocks = _modal_blocks(stage)
     lam = np.linalg.eigvals(Phi[blocks[:, :, None], blocks[:, None, :]]).ravel()
     return np.concatenate([lam.astype(complex), np.zeros(2 * int(stage.delay_samples), complex)])
 
 
-def _check_controller(controller: control.StateSpace, stage: ModalStage) -> None:
-    if controller.ninputs != 2 or controller.noutputs != 2:
-        raise ValueError("controller must be 2x2 (input e = r2 - y, output force)")
+def _check_controller(controller: control.StateSpace, stage: Stage) -> None:
+    n = stage.n_axes
+    if controller.ninputs != n or controller.noutputs != n:
+        raise PlantError(f"controller must be {n}x{n} (input e = r2 - y, output force), got "
+                         f"{controller.noutputs}x{controller.ninputs}")
     if not control.isdtime(controller, strict=True) or not np.isclose(controller.dt, stage.sample_time):
-        raise ValueError(f"controller must be discrete with dt = {stage.sample_time}")
+        raise PlantError(f"controller must be discrete with dt = {stage.sample_time}")
 
 
-def closed_loop_poles(stage: ModalStage, condition: str, controller: control.StateSpace) -> np.ndarray:
+def closed_loop_poles(stage: Stage, condition: str, controller: control.StateSpace) -> np.ndarray:
     """Poles of the feedback loop ``u = C (r2 - y)``, ``y = P u`` (plant states first).
 
     Parameters
     ----------
-    stage : ModalStage
+    stage : ModalStage or StateSpaceStage
         The plant.
     condition : str
         One of ``stage.condition_names``.
     controller : control.StateSpace
-        Discrete 2x2 controller at the stage's sample time (e.g. ``cexp()``), input the
-        servo error, output the feedback force.
+        Discrete ``n x n`` controller at the stage's sample time (e.g. ``cexp()``), input
+        the servo error, output the feedback force.
 
     Returns
     -------
@@ -187,7 +201,7 @@ def closed_loop_poles(stage: ModalStage, condition: str, controller: control.Sta
     Raises
     ------
     ValueError
-        If ``condition`` is unknown or the controller is not 2x2 at the sample time.
+        If ``condition`` is unknown or the controller is not ``n x n`` at the sample time.
 
     Notes
     -----
@@ -281,23 +295,8 @@ def dense_frequency_grid(
 
 
 def _controller_frf(controller: control.StateSpace, z: np.ndarray) -> np.ndarray:
-    """``C (zI - A)^-1 B + D`` of a discrete state-space system, shape ``(nf, p, m)``.
-
-    Through the complex Schur form ``A = U T U^H``: ``(zI - T)`` is triangular, so the
-    solve is a back substitution vectorised over ``z`` (backward stable, no ``n x n``
-    matrix per frequency).
-    """
-    A, B, C, D = (np.asarray(m, float) for m in (controller.A, controller.B, controller.C, controller.D))
-    n = A.shape[0]
-    if n == 0:
-        return np.broadcast_to(D.astype(complex), (z.size,) + D.shape).copy()
-    T, U = scipy.linalg.schur(A, output="complex")
-    Bt = U.conj().T @ B
-    X = np.empty((z.size, n, B.shape[1]), dtype=complex)
-    for i in range(n - 1, -1, -1):
-        rhs = Bt[i][None, :] + np.einsum("j,fjm->fm", T[i, i + 1:], X[:, i + 1:, :])
-        X[:, i, :] = rhs / (z - T[i, i])[:, None]
-    return np.einsum("pi,fim->fpm", C @ U, X) + D
+    """``C (zI - A)^-1 B + D`` of the controller, shape ``(nf, p, m)`` (:func:`ss_frf`)."""
+    return ss_frf(controller.A, controller.B, controller.C, controller.D, z)
 
 
 def _inv_2x2(M: np.ndarray) -> np.ndarray:
@@ -333,38 +332,52 @@ def sigma_max_2x2(M: np.ndarray) -> np.ndarray:
     return np.sqrt(0.5 * (p + r) + np.hypot(0.5 * (p - r), np.abs(q)))
 
 
-def output_sensitivity_frf(stage: ModalStage, condition: str, controller: control.StateSpace,
+def sigma_max(M: np.ndarray) -> np.ndarray:
+    """Largest singular value of every matrix of a stack ``(nf, n, n)``.
+
+    :func:`sigma_max_2x2` for ``n = 2``, ``|M|`` for ``n = 1``, the SVD otherwise.
+    """
+    n = M.shape[-1]
+    if n == 2:
+        return sigma_max_2x2(M)
+    if n == 1:
+        return np.abs(M[:, 0, 0])
+    return np.linalg.svd(M, compute_uv=False)[:, 0]
+
+
+def output_sensitivity_frf(stage: Stage, condition: str, controller: control.StateSpace,
                            f_hz: np.ndarray) -> np.ndarray:
     """Output sensitivity ``S_o = (I + P C)^-1`` of the true plant with ``controller``.
 
     Parameters
     ----------
-    stage : ModalStage
+    stage : ModalStage or StateSpaceStage
         The plant.
     condition : str
         One of ``stage.condition_names``.
     controller : control.StateSpace
-        Discrete 2x2 controller at the stage's sample time.
+        Discrete ``n x n`` controller at the stage's sample time.
     f_hz : array_like
         Frequencies [Hz] in ``(0, fs/2]``.
 
     Returns
     -------
     numpy.ndarray
-        Complex array ``(nf, 2, 2)``.
+        Complex array ``(nf, n, n)``.
 
     Raises
     ------
     ValueError
         If ``condition`` is unknown, a frequency is out of range or the controller is not
-        2x2 at the sample time.
+        ``n x n`` at the sample time.
 
     """
     _check_controller(controller, stage)
     f = np.atleast_1d(np.asarray(f_hz, dtype=float))
     P = true_plant_frf(f, condition, stage=stage)
     K = _controller_frf(controller, np.exp(2j * np.pi * f * stage.sample_time))
-    return _inv_2x2(np.eye(2) + np.einsum("fij,fjk->fik", P, K))
+    L = np.eye(stage.n_axes) + np.einsum("fij,fjk->fik", P, K)
+    return _inv_2x2(L) if stage.n_axes == 2 else np.linalg.inv(L)
 
 
 @dataclass(frozen=True)
@@ -394,18 +407,18 @@ class LoopMargins:
     n_grid: int
 
 
-def loop_margins(stage: ModalStage, condition: str, controller: control.StateSpace,
+def loop_margins(stage: Stage, condition: str, controller: control.StateSpace,
                  n_base: int = 50_000) -> LoopMargins:
     """Closed-loop stability margin and output-sensitivity peak of one condition.
 
     Parameters
     ----------
-    stage : ModalStage
+    stage : ModalStage or StateSpaceStage
         The plant.
     condition : str
         One of ``stage.condition_names``.
     controller : control.StateSpace
-        Discrete 2x2 controller at the stage's sample time (e.g. ``cexp()``).
+        Discrete ``n x n`` controller at the stage's sample time (e.g. ``cexp()``).
     n_base : int
         Base points of the frequency grid (:func:`dense_frequency_grid`).
 
@@ -423,7 +436,7 @@ def loop_margins(stage: ModalStage, condition: str, controller: control.StateSpa
     cl = closed_loop_poles(stage, condition, controller)
     f = dense_frequency_grid(np.concatenate([cl, plant_poles(stage, condition)]), n_base=n_base,
                              sample_time=stage.sample_time)
-    sv = sigma_max_2x2(output_sensitivity_frf(stage, condition, controller, f))
+    sv = sigma_max(output_sensitivity_frf(stage, condition, controller, f))
     i = int(np.argmax(sv))
     radius = float(np.max(np.abs(cl)))
     return LoopMargins(radius, 1.0 - radius, float(sv[i]), float(f[i]), int(f.size))
@@ -594,3 +607,159 @@ ZOO: tuple[ZooVariant, ...] = (
         "truth",
         _WAFER_MODELLED, {"x_far": _X, "corner": _C}, high=()),
 )
+
+
+# ---------------------------------------------------------------------------------------
+# n-axis plants at any sample time, given by their matrices
+# ---------------------------------------------------------------------------------------
+
+#: One flexible mode of an ``n``-axis plant: ``(f [Hz], zeta, c, b)``, residue ``c b^T`` [1/kg].
+AxisModeRow = tuple[float, float, Sequence[float], Sequence[float]]
+
+
+def modal_matrix_stage(
+    name: str,
+    axes: Sequence[str],
+    inverse_mass: Sequence[Sequence[float]],
+    modes: Sequence[AxisModeRow],
+    conditions: Mapping[str, Mapping[str, object]],
+    *,
+    sample_time: float,
+    delay_samples: int = 1,
+    description: str = "",
+    noise: NoiseConfig | None = None,
+) -> StateSpaceStage:
+    """An ``n``-axis modal plant as a :class:`~sim_plant.model.StateSpaceStage`.
+
+    Per condition the continuous model ``P(s) = Minv / s^2 + sum_i c_i b_i^T / (s^2 + 2
+    zeta_i w_i s + w_i^2)`` (:func:`~sim_plant.model.modal_continuous`, states scaled by
+    the nominal frequencies so all conditions share them) is discretised with a
+    zero-order hold at ``sample_time`` and put behind ``delay_samples`` samples of input
+    delay (:func:`~sim_plant.model.with_input_delay`): the construction of the default
+    stage, for any ``n`` and any sample time.
+
+    Parameters
+    ----------
+    name : str
+        Name of the plant.
+    axes : sequence of str
+        Axis names (``n`` of them).
+    inverse_mass : n x n array_like
+        Rigid-body inverse mass ``Minv`` [1/kg] at the nominal condition (symmetric
+        positive definite).
+    modes : sequence of (f, zeta, c, b)
+        Nominal flexible modes: frequency [Hz] below Nyquist, damping in (0, 1), output and
+        input shapes (``n`` entries each).
+    conditions : mapping of str to mapping
+        Per further condition: ``freq_scale`` and ``zeta_scale`` (one number or one per
+        mode, default 1) and ``inverse_mass`` (n x n, default the nominal one). A
+        ``"nominal"`` condition is added in front.
+    sample_time : float
+        Sample time [s].
+    delay_samples : int
+        Input delay [samples] (1: ``C B = 0``, the rig's pipeline applies).
+    description : str
+        Text stored with the plant.
+    noise : NoiseConfig or None
+        The plant's noise levels.
+
+    Returns
+    -------
+    StateSpaceStage
+        ``2 n + 2 m + n delay_samples`` states.
+
+    Raises
+    ------
+    PlantError
+        If a table has the wrong size or a value is out of range.
+
+    """
+    where = f"modal_matrix_stage {name!r}"
+    n = len(check_axes(axes, where))
+    minv0 = np.asarray(inverse_mass, dtype=float)
+    nyquist = 0.5 / float(sample_time)
+    for f, zeta, c, b in modes:
+        if not (0 < f < nyquist and 0 < zeta < 1 and len(c) == n and len(b) == n):
+            raise PlantError(f"{where}: mode ({f}, {zeta}, ...) needs 0 < f < {nyquist:g} Hz, "
+                             f"0 < zeta < 1 and {n} entries per shape")
+
+    def per_mode(value: object, key: str, cond: str) -> np.ndarray:
+        v = np.broadcast_to(np.asarray(value, dtype=float), (len(modes),)) if np.ndim(value) == 0 \
+            else np.asarray(value, dtype=float)
+        if v.shape != (len(modes),) or not np.all(np.isfinite(v) & (v > 0)):
+            raise PlantError(f"{where}: condition {cond!r}: {key} needs {len(modes)} positive values")
+        return v
+
+    built = []
+    for cname, par in {"nominal": {}, **conditions}.items():
+        unknown = set(par) - {"freq_scale", "zeta_scale", "inverse_mass"}
+        if unknown:
+            raise PlantError(f"{where}: condition {cname!r}: unknown keys {sorted(unknown)}")
+        minv = np.asarray(par.get("inverse_mass", minv0), dtype=float)
+        if minv.shape != (n, n) or not np.allclose(minv, minv.T) or np.linalg.eigvalsh(minv).min() <= 0:
+            raise PlantError(f"{where}: condition {cname!r}: inverse_mass must be a symmetric "
+                             f"positive definite {n} x {n} matrix")
+        fs = per_mode(par.get("freq_scale", 1.0), "freq_scale", cname)
+        zs = per_mode(par.get("zeta_scale", 1.0), "zeta_scale", cname)
+        rows = [(2 * np.pi * f, 2 * np.pi * f * fs[i], zeta * zs[i], np.asarray(c, float),
+                 np.asarray(b, float)) for i, (f, zeta, c, b) in enumerate(modes)]
+        A, B, C = modal_continuous(minv, rows)
+        Phi, Gamma = zoh(A, B, sample_time)
+        built.append(StateSpaceCondition(cname, *with_input_delay(Phi, Gamma, C, delay_samples)))
+    return StateSpaceStage(name=name, axes=tuple(axes), sample_time=sample_time,
+                           conditions=tuple(built), noise=noise, description=description)
+
+
+def _shape(gain: float, direction: Sequence[float]) -> tuple[float, ...]:
+    """``sqrt(gain)`` times the unit vector along ``direction``: ``c = b`` gives residue ``gain``."""
+    d = np.asarray(direction, dtype=float)
+    return tuple(float(v) for v in np.sqrt(gain) * d / np.linalg.norm(d))
+
+
+#: One axis at 1 kHz: rigid body ``1 / (m s^2)`` with m = 2 kg, two lightly damped
+#: collocated modes (120 Hz, zeta 0.01; 310 Hz, zeta 0.008), one sample of input delay;
+#: condition ``shifted`` moves them by -1.5 % / +1 % and the mass to 2.1 kg.
+SISO_1KHZ: StateSpaceStage = modal_matrix_stage(
+    "siso_1khz", ("x",), [[1.0 / 2.0]],
+    [(120.0, 0.010, _shape(0.04, [1.0]), _shape(0.04, [1.0])),
+     (310.0, 0.008, _shape(0.03, [1.0]), _shape(0.03, [1.0]))],
+    {"shifted": {"freq_scale": (0.985, 1.01), "inverse_mass": [[1.0 / 2.1]]}},
+    sample_time=1e-3,
+    description="one axis at 1 kHz: rigid body 1/(m s^2), m = 2 kg, plus two lightly damped "
+                "collocated modes (120 Hz zeta 0.01 residue 0.04 1/kg; 310 Hz zeta 0.008 "
+                "residue 0.03 1/kg), ZOH, one sample of input delay. Condition 'shifted': modes "
+                "x0.985 / x1.01, m = 2.1 kg. Built by sim_plant.zoo.SISO_1KHZ.",
+    noise=NoiseConfig(measurement_std=2e-9, disturbance_std=0.02),
+)
+
+_M3 = (8.0, 10.0, 12.0)  # moving mass per axis [kg] of THREE_AXIS_10KHZ
+_K3 = 0.02 / 10.0  # rigid-body inverse-mass coupling between neighbouring axes [1/kg]
+
+
+def _minv3(coupling_scale: float) -> list[list[float]]:
+    k = _K3 * coupling_scale
+    return [[1.0 / _M3[0], k, 0.0], [k, 1.0 / _M3[1], k], [0.0, k, 1.0 / _M3[2]]]
+
+
+#: Three coupled axes at 10 kHz: rigid body per axis (8 / 10 / 12 kg, neighbour coupling
+#: 2 % of the mean inverse mass), four flexible modes coupling the axes (650, 820, 1600,
+#: 3100 Hz), one sample of input delay; condition ``shifted`` moves the modes by 1-2 % and
+#: doubles the coupling.
+THREE_AXIS_10KHZ: StateSpaceStage = modal_matrix_stage(
+    "three_axis_10khz", ("x", "y", "z"), _minv3(1.0),
+    [(650.0, 0.010, _shape(0.008, [1.0, 0.6, 0.2]), _shape(0.008, [1.0, 0.6, 0.2])),
+     (820.0, 0.012, _shape(0.006, [-0.3, 1.0, 0.5]), _shape(0.006, [-0.3, 1.0, 0.5])),
+     (1600.0, 0.020, _shape(0.006, [0.4, -0.5, 1.0]), _shape(0.006, [0.4, -0.5, 1.0])),
+     (3100.0, 0.020, _shape(0.005, [1.0, 1.0, -1.0]), _shape(0.005, [1.0, 1.0, -1.0]))],
+    {"shifted": {"freq_scale": (0.985, 1.012, 0.98, 1.02), "inverse_mass": _minv3(2.0)}},
+    sample_time=1e-4,
+    description="three coupled axes x, y, z at 10 kHz: rigid body per axis (8 / 10 / 12 kg, "
+                "neighbour coupling 0.002 1/kg), collocated flexible modes at 650 Hz (zeta 0.01), "
+                "820 Hz (0.012), 1600 Hz (0.02), 3100 Hz (0.02) coupling the axes, ZOH, one "
+                "sample of input delay. Condition 'shifted': modes x0.985 / x1.012 / x0.98 / "
+                "x1.02, coupling doubled. Built by sim_plant.zoo.THREE_AXIS_10KHZ.",
+    noise=NoiseConfig(measurement_std=2e-9, disturbance_std=0.02),
+)
+
+#: The example plants shipped as files in ``examples/plants/`` (name -> plant).
+EXAMPLE_PLANTS: dict[str, StateSpaceStage] = {p.name: p for p in (SISO_1KHZ, THREE_AXIS_10KHZ)}
