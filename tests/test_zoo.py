@@ -20,19 +20,24 @@ from sim_plant.model import (
     SAMPLE_TIME,
     WAFER_STAGE,
     NoiseConfig,
+    PlantError,
     PlantSimulator,
+    StateSpaceStage,
     simulate_closed_loop,
     true_plant,
     true_plant_frf,
 )
 from sim_plant.zoo import (
+    THREE_AXIS_10KHZ,
     ZOO,
     ZooVariant,
     closed_loop_poles,
     dense_frequency_grid,
     loop_margins,
+    modal_matrix_stage,
     output_sensitivity_frf,
     plant_poles,
+    sigma_max,
     sigma_max_2x2,
 )
 
@@ -322,3 +327,52 @@ def test_variant_validation() -> None:
     with pytest.raises(ValueError, match="controller must be 2x2"):
         closed_loop_poles(WAFER_STAGE, "nominal", control.ss([[0.5]], [[1.0]], [[1.0]], [[0.0]],
                                                              SAMPLE_TIME))
+
+
+def test_sigma_max_any_n() -> None:
+    rng = np.random.default_rng(6)
+    for n in (1, 2, 3, 5):
+        M = rng.standard_normal((50, n, n)) + 1j * rng.standard_normal((50, n, n))
+        np.testing.assert_allclose(sigma_max(M), np.linalg.svd(M, compute_uv=False)[:, 0], rtol=1e-12)
+
+
+def test_output_sensitivity_of_three_axes_is_the_feedback_loop() -> None:
+    # Independent truth: control.feedback of the true plant and a 3x3 controller
+    # (a static gain through a one-sample delay, D = 0), evaluated by a batched solve.
+    st = THREE_AXIS_10KHZ
+    ts = st.sample_time
+    K = control.ss(np.zeros((3, 3)), np.eye(3), 2e3 * np.eye(3), np.zeros((3, 3)), ts)
+    f = np.geomspace(1.0, 4999.0, 300)
+    for cond in st.condition_names:
+        P = true_plant(cond, stage=st)
+        S_ref = freqresp(control.feedback(control.ss(np.zeros((0, 0)), np.zeros((0, 3)), np.zeros((3, 0)),
+                                                     np.eye(3), ts), control.series(K, P)), f)
+        np.testing.assert_allclose(output_sensitivity_frf(st, cond, K, f), S_ref, rtol=1e-9, atol=1e-12)
+
+
+def test_modal_matrix_stage_is_the_modal_construction() -> None:
+    # The n-axis builder reproduces the default stage's nominal matrices bit for bit.
+    minv = np.array([[1 / 20, 0.02 / 21], [0.02 / 21, 1 / 22]])
+    modes = []
+    for m in WAFER_STAGE.modes:
+        g = np.sqrt(m.gain)
+        c = g * np.array([np.cos(np.deg2rad(m.c_angle_deg)), np.sin(np.deg2rad(m.c_angle_deg))])
+        b = g * np.array([np.cos(np.deg2rad(m.b_angle_deg)), np.sin(np.deg2rad(m.b_angle_deg))])
+        modes.append((m.frequency_hz, m.zeta, c, b))
+    st = modal_matrix_stage("w", ("x", "y"), minv, modes, {"hot": {"freq_scale": 1.01}},
+                            sample_time=SAMPLE_TIME)
+    assert isinstance(st, StateSpaceStage) and st.condition_names == ("nominal", "hot")
+    for key in "ABCD":
+        np.testing.assert_array_equal(getattr(st.condition("nominal"), key),
+                                      np.asarray(getattr(true_plant("nominal"), key)))
+    fn = np.sort(np.abs(np.log(np.linalg.eigvals(st.condition("hot").A)[
+        np.abs(np.linalg.eigvals(st.condition("hot").A)) > 1e-9])) / (2 * np.pi * SAMPLE_TIME))
+    assert np.any(np.isclose(fn, 196.0 * 1.01, rtol=1e-3))
+    with pytest.raises(PlantError, match="inverse_mass must be a symmetric positive definite"):
+        modal_matrix_stage("w", ("x", "y"), -minv, modes, {}, sample_time=SAMPLE_TIME)
+    with pytest.raises(PlantError, match="freq_scale needs 7 positive values"):
+        modal_matrix_stage("w", ("x", "y"), minv, modes, {"a": {"freq_scale": (1.0, 2.0)}},
+                           sample_time=SAMPLE_TIME)
+    with pytest.raises(PlantError, match="needs 0 < f < 1250 Hz"):
+        modal_matrix_stage("w", ("x", "y"), minv, [(1300.0, 0.01, (1, 0), (1, 0))], {},
+                           sample_time=SAMPLE_TIME)

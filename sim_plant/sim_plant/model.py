@@ -1,12 +1,23 @@
-"""The true system: a simulated two-axis wafer stage sampled at 2.5 kHz.
+"""The true system: by default a simulated two-axis wafer stage sampled at 2.5 kHz.
 
 This module is the only holder of the truth (BRIEF section 5). Nothing in
 ``rcrid_nodes`` imports it; tests and benchmarks may, to compare estimates with it.
 
-A plant is data: a :class:`ModalStage` (masses, rigid-body coupling, a table of
-:class:`FlexibleMode` rows, computational delay, sample time and the named
-:class:`OperatingCondition` rows). Every function below takes ``stage=WAFER_STAGE``, the
-default stage documented here; :mod:`sim_plant.zoo` holds other stages built the same way.
+A plant is data, one of two kinds (:data:`Stage`):
+
+- a :class:`ModalStage` (masses, rigid-body coupling, a table of :class:`FlexibleMode`
+  rows, computational delay, sample time and the named :class:`OperatingCondition`
+  rows), two axes ``x, y``; the default :data:`WAFER_STAGE` is documented here and
+  :mod:`sim_plant.zoo` holds other stages built the same way;
+- a :class:`StateSpaceStage`: ``n`` axes (1 to :data:`MAX_AXES`) at any sample time
+  (25 us to 100 ms), given by its discrete matrices ``A, B, C, D`` per operating
+  condition, e.g. a user's plant file (:mod:`sim_plant.plant_file`) or the ``n``-axis
+  examples of :mod:`sim_plant.zoo` (:func:`sim_plant.zoo.modal_matrix_stage`).
+
+Every function below takes ``stage=WAFER_STAGE`` and accepts either kind; the simulators
+work with ``n = stage.n_axes`` inputs and outputs (references ``r = [r2; r1]`` of ``2 n``
+columns). Invalid input raises :class:`PlantError` (an ``RcridError``, so a
+``ValueError``).
 
 Model
 -----
@@ -60,7 +71,7 @@ outputs stay in N and m. Order: 4 rigid + 14 flexible + 2 delay = 20 (in general
 ``4 + 2 n_modes + 2 delay_samples``; with ``d`` delay samples the delay states are
 ``u[k-d], ..., u[k-1]``).
 
-Noise (:class:`NoiseConfig`): white Gaussian measurement noise on each ``y``
+Noise (:class:`NoiseConfig`, :class:`NoiseSource`): white Gaussian measurement noise on each ``y``
 channel and white Gaussian input disturbance added to each force channel, drawn in
 fixed blocks from ``np.random.default_rng([seed, block])`` so any random access
 pattern gives identical numbers.
