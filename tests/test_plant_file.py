@@ -389,3 +389,38 @@ def test_state_space_stage_works_everywhere_a_modal_stage_does() -> None:
         simulate_closed_loop(K, np.zeros((5, 4)), stage=st)
     with pytest.raises(PlantError, match="unknown operating condition 'far'.*stage 'three_axis_10khz'"):
         true_plant("far", stage=st)
+
+
+def test_npz_plant_file_is_the_yaml_one(tmp_path: Path) -> None:
+    yaml_stage = load_plant_file(EXAMPLES / "three_axis_10khz.yaml")
+    path = write_plant_file(yaml_stage, tmp_path / "p.npz")
+    stage = load_plant_file(path)
+    assert (stage.name, stage.axes, stage.sample_time, stage.condition_names, stage.noise,
+            stage.description) == (yaml_stage.name, yaml_stage.axes, yaml_stage.sample_time,
+                                   yaml_stage.condition_names, yaml_stage.noise, yaml_stage.description)
+    with np.load(path) as f:  # the documented layout, read independently
+        np.testing.assert_array_equal(f["shifted/B"], np.asarray(true_plant("shifted", stage=yaml_stage).B))
+        assert f["axes"].tolist() == ["x", "y", "z"] and float(f["sample_time"]) == 1e-4
+    for cname in stage.condition_names:
+        for key in "ABCD":
+            np.testing.assert_array_equal(getattr(stage.condition(cname), key),
+                                          getattr(yaml_stage.condition(cname), key))
+    # the same checks as the YAML file
+    arrays = dict(np.load(path))
+    arrays["shifted/A"] = arrays["shifted/A"].copy()
+    arrays["shifted/A"][2, 5] = np.nan
+    np.savez(tmp_path / "nan.npz", **arrays)
+    with pytest.raises(PlantFileError, match=r"nan.npz: condition 'shifted': A\[2\]\[5\]: must be finite"):
+        load_plant_file(tmp_path / "nan.npz")
+    del arrays["nominal/C"]
+    np.savez(tmp_path / "noc.npz", **arrays)
+    with pytest.raises(PlantFileError, match="condition 'nominal': missing key 'C'"):
+        load_plant_file(tmp_path / "noc.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(PlantFileError, match="junk.npz: not a valid .npz archive"):
+        load_plant_file(tmp_path / "junk.npz")
+    np.savez(tmp_path / "huge.npz", nominal_A=np.zeros(MAX_PLANT_FILE_BYTES // 8 + 1))
+    with pytest.raises(PlantFileError, match="bytes uncompressed, more than the limit"):
+        load_plant_file(tmp_path / "huge.npz")
+    with pytest.raises(PlantFileError, match="cannot be read"):
+        load_plant_file(tmp_path / "missing.npz")

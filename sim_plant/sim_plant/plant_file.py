@@ -37,21 +37,29 @@ Export a built-in plant (the default wafer stage, a zoo variant, an example plan
     python -m sim_plant.plant_file check my_stage.yaml
 
 ``examples/plants/*.yaml`` are written this way from :data:`sim_plant.zoo.EXAMPLE_PLANTS`.
+
+A ``.npz`` archive holds the same content as arrays (smaller and faster for large plants):
+``name``, ``sample_time``, ``axes`` (strings), optional ``description``,
+``noise/measurement_std`` and ``noise/disturbance_std``, and ``<condition>/A`` (``B``,
+``C``, optional ``D``) per condition in the archive's order; :func:`write_plant_file`
+writes it for a path ending in ``.npz``. It is checked exactly as the YAML file.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import sys
 import tempfile
+import zipfile
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import yaml
 
-from rcrid_nodes.config_io import load_yaml_file, short_repr
+from rcrid_nodes.config_io import clip, load_yaml_file, short_repr
 from sim_plant.model import (
     WAFER_STAGE,
     NoiseConfig,
@@ -191,13 +199,45 @@ def plant_from_dict(doc: object, source: str = "plant") -> StateSpaceStage:
         raise PlantFileError(f"{source}: {exc}") from None
 
 
+def _scalar(v: np.ndarray) -> object:
+    return v.item() if v.ndim == 0 else v.tolist()
+
+
+def _read_npz(path: Path) -> dict:
+    """The document of a ``.npz`` plant file (module docstring), uncompressed size checked first."""
+    what = f"plant file {path}"
+    try:
+        with zipfile.ZipFile(path) as zf:
+            size = sum(info.file_size for info in zf.infolist())
+        if size > MAX_PLANT_FILE_BYTES:
+            raise PlantFileError(f"{what}: holds {size} bytes uncompressed, more than the limit of "
+                                 f"{MAX_PLANT_FILE_BYTES} bytes (MAX_PLANT_FILE_BYTES)")
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in f.files}
+    except PlantFileError:
+        raise
+    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as exc:
+        raise PlantFileError(f"{what}: not a valid .npz archive ({type(exc).__name__}: "
+                             f"{clip(str(exc))})") from None
+    doc: dict = {}
+    for key, v in arrays.items():
+        head, _, tail = key.partition("/")
+        if not tail:
+            doc[key] = _scalar(v)
+        elif head == "noise":
+            doc.setdefault("noise", {})[tail] = _scalar(v)
+        else:
+            doc.setdefault("conditions", {}).setdefault(head, {})[tail] = _scalar(v)
+    return doc
+
+
 def load_plant_file(path: str | Path) -> StateSpaceStage:
-    """Read a plant file (YAML, module docstring) into a :class:`~sim_plant.model.StateSpaceStage`.
+    """Read a plant file (YAML or ``.npz``, module docstring) as a :class:`~sim_plant.model.StateSpaceStage`.
 
     Parameters
     ----------
     path : str or pathlib.Path
-        The file, at most :data:`MAX_PLANT_FILE_BYTES`.
+        The file, at most :data:`MAX_PLANT_FILE_BYTES` (a ``.npz``: uncompressed).
 
     Returns
     -------
@@ -213,9 +253,15 @@ def load_plant_file(path: str | Path) -> StateSpaceStage:
         (the message names the file, the condition and the key).
 
     """
-    doc = load_yaml_file(path, PlantFileError, "plant file", MAX_PLANT_FILE_BYTES,
-                         "MAX_PLANT_FILE_BYTES")
-    return plant_from_dict(doc, f"plant file {Path(path)}")
+    path = Path(path)
+    if path.suffix.lower() == ".npz":
+        if not path.is_file():
+            raise PlantFileError(f"plant file {path}: cannot be read (no such file)")
+        doc = _read_npz(path)
+    else:
+        doc = load_yaml_file(path, PlantFileError, "plant file", MAX_PLANT_FILE_BYTES,
+                             "MAX_PLANT_FILE_BYTES")
+    return plant_from_dict(doc, f"plant file {path}")
 
 
 def _rows(m: np.ndarray) -> list[list[float]]:
@@ -264,16 +310,16 @@ def write_plant_file(stage: Stage, path: str | Path, *, noise: NoiseConfig | Non
                      description: str | None = None) -> Path:
     """Write any stage as a plant file that :func:`load_plant_file` reads back exactly.
 
-    Floats are written with ``repr`` (shortest round-trip form), so the loaded matrices
-    equal :func:`~sim_plant.model.true_plant` of ``stage`` bit for bit. The file is
-    replaced atomically.
+    Floats are written with ``repr`` (shortest round-trip form; a ``.npz`` holds the
+    doubles themselves), so the loaded matrices equal :func:`~sim_plant.model.true_plant`
+    of ``stage`` bit for bit. The file is replaced atomically.
 
     Parameters
     ----------
     stage : ModalStage or StateSpaceStage
         The plant.
     path : str or pathlib.Path
-        Output file (its directory must exist).
+        Output file (its directory must exist); YAML, or ``.npz`` when it ends so.
     noise, description
         See :func:`plant_to_dict`.
 
@@ -289,13 +335,25 @@ def write_plant_file(stage: Stage, path: str | Path, *, noise: NoiseConfig | Non
 
     """
     path = Path(path)
-    text = yaml.safe_dump(plant_to_dict(stage, noise=noise, description=description),
-                          sort_keys=False, default_flow_style=None, width=1_000_000)
-    header = (f"# rcrid plant file (sim_plant.plant_file): {stage.name}, {len(stage.axes)} axes, "
-              f"{stage.nstates} states, Ts = {stage.sample_time} s\n")
-    data = (header + text).encode("utf-8")
-    if len(data) > MAX_PLANT_FILE_BYTES:
-        raise PlantFileError(f"plant file {path}: {len(data)} bytes is larger than the limit of "
+    doc = plant_to_dict(stage, noise=noise, description=description)
+    if path.suffix.lower() == ".npz":
+        arrays = {k: np.asarray(v) for k, v in doc.items() if k not in ("conditions", "noise")}
+        arrays.update({f"noise/{k}": np.asarray(v) for k, v in doc.get("noise", {}).items()})
+        for cname, mats in doc["conditions"].items():
+            arrays.update({f"{cname}/{k}": np.asarray(m, dtype=float) for k, m in mats.items()})
+        buf = io.BytesIO()
+        np.savez_compressed(buf, **arrays)
+        data = buf.getvalue()
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            size = sum(info.file_size for info in zf.infolist())
+    else:
+        text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=1_000_000)
+        header = (f"# rcrid plant file (sim_plant.plant_file): {stage.name}, {len(stage.axes)} "
+                  f"axes, {stage.nstates} states, Ts = {stage.sample_time} s\n")
+        data = (header + text).encode("utf-8")
+        size = len(data)
+    if size > MAX_PLANT_FILE_BYTES:
+        raise PlantFileError(f"plant file {path}: {size} bytes is larger than the limit of "
                              f"{MAX_PLANT_FILE_BYTES} bytes (MAX_PLANT_FILE_BYTES)")
     tmp = None
     try:
