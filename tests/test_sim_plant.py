@@ -287,3 +287,26 @@ def test_stage_validation() -> None:
         PlantSimulator(((0, "nominal"), (5, "y_far")), stage=ok)
     with pytest.raises(ValueError, match="controller dt must be 0.0005"):
         simulate_closed_loop(cexp(), np.zeros((4, 4)), stage=dataclasses.replace(ok, sample_time=5e-4))
+
+
+def test_errors_are_named_and_sample_times_checked() -> None:
+    from rcrid_nodes.errors import RcridError
+    from sim_plant.model import PlantError, check_axes, check_sample_time
+
+    with pytest.raises(PlantError) as info:
+        true_plant("moon")
+    assert isinstance(info.value, RcridError)
+    for ts in (25e-6, 1e-4, 4e-4, 1e-3, 0.1, 1.5e-5 * 2):
+        assert check_sample_time(ts, "t") == ts
+    for ts, pattern in ((2.4e-5, "must lie in"), (0.11, "must lie in"), (float("nan"), "must lie in"),
+                        (1e-4 + 1e-11, "whole number of nanoseconds"), (True, "must be a number"),
+                        ("1e-3", "must be a number")):
+        with pytest.raises(PlantError, match=pattern):
+            check_sample_time(ts, "t")
+    with pytest.raises(PlantError, match="stage 'wafer_stage': sample_time .* whole number"):
+        dataclasses.replace(WAFER_STAGE, sample_time=4e-4 + 1e-11)
+    assert check_axes(["x", "y_2", "Z"], "t") == ("x", "y_2", "Z")
+    for axes, pattern in (([], "1 to 8"), (["x"] * 2, "distinct"), (["x-1"], "must match"), ("xy", "list")):
+        with pytest.raises(PlantError, match=pattern):
+            check_axes(axes, "t")
+    assert (WAFER_STAGE.axes, WAFER_STAGE.n_axes) == (("x", "y"), 2)

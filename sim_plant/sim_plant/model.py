@@ -209,7 +209,9 @@ def check_axes(axes: Sequence[str], where: str) -> tuple[str, ...]:
     return names
 
 
-def _find_condition(conditions: Sequence, name: str, stage_name: str):  # noqa: ANN202
+def _find_condition(conditions: Sequence[OperatingCondition | StateSpaceCondition], name: str,
+                    stage_name: str) -> OperatingCondition | StateSpaceCondition:
+    """The condition called ``name``; :class:`PlantError` naming the known ones otherwise."""
     for cond in conditions:
         if cond.name == name:
             return cond

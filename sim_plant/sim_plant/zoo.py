@@ -51,6 +51,7 @@ from sim_plant.model import (
     _modal_blocks,
     _zoh,
     check_axes,
+    check_sample_time,
     modal_continuous,
     modal_stage,
     ss_frf,
@@ -677,7 +678,7 @@ def modal_matrix_stage(
     where = f"modal_matrix_stage {name!r}"
     n = len(check_axes(axes, where))
     minv0 = np.asarray(inverse_mass, dtype=float)
-    nyquist = 0.5 / float(sample_time)
+    nyquist = 0.5 / check_sample_time(sample_time, where)
     for f, zeta, c, b in modes:
         if not (0 < f < nyquist and 0 < zeta < 1 and len(c) == n and len(b) == n):
             raise PlantError(f"{where}: mode ({f}, {zeta}, ...) needs 0 < f < {nyquist:g} Hz, "
