@@ -303,7 +303,7 @@ def test_errors_are_named_and_sample_times_checked() -> None:
                         ("1e-3", "must be a number")):
         with pytest.raises(PlantError, match=pattern):
             check_sample_time(ts, "t")
-    with pytest.raises(PlantError, match="stage 'wafer_stage': sample_time .* whole number"):
+    with pytest.raises(PlantError, match="ModalStage 'wafer_stage': sample_time .* whole number"):
         dataclasses.replace(WAFER_STAGE, sample_time=4e-4 + 1e-11)
     assert check_axes(["x", "y_2", "Z"], "t") == ("x", "y_2", "Z")
     for axes, pattern in (([], "1 to 8"), (["x"] * 2, "distinct"), (["x-1"], "must match"), ("xy", "list")):
