@@ -22,12 +22,18 @@ Together the variants span (asserted from the data in ``tests/test_zoo.py``):
 
 Every variant is stabilised by ``rcrid_nodes.controller.cexp()`` under each of its
 conditions, with a stability margin and a modulus margin (:func:`loop_margins`). This
-module does not import ``rcrid_nodes``: the controller is an argument.
+module does not import ``rcrid_nodes``' controller: it is an argument.
 
-Truth-side helpers: :func:`plant_poles`, :func:`closed_loop_poles`,
-:func:`dense_frequency_grid` (log + linear grid refined at every lightly damped pole),
-:func:`output_sensitivity_frf` and :func:`loop_margins`. All are numpy-vectorised and
-ROS-free.
+Plants of any size and rate: :func:`modal_matrix_stage` builds an ``n``-axis modal plant
+(rigid body plus flexible modes, ZOH at any sample time, input delay) as a
+:class:`~sim_plant.model.StateSpaceStage`; :data:`SISO_1KHZ` (one axis at 1 kHz) and
+:data:`THREE_AXIS_10KHZ` (three coupled axes at 10 kHz) are built with it and shipped as
+plant files in ``examples/plants/`` (:data:`EXAMPLE_PLANTS`, :mod:`sim_plant.plant_file`).
+
+Truth-side helpers, for any stage and ``n x n`` controller: :func:`plant_poles`,
+:func:`closed_loop_poles`, :func:`dense_frequency_grid` (log + linear grid refined at
+every lightly damped pole), :func:`output_sensitivity_frf` and :func:`loop_margins`. All
+are numpy-vectorised and ROS-free.
 """
 
 from __future__ import annotations
