@@ -17,6 +17,7 @@ the 2x2 zoo):
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -161,3 +162,25 @@ def test_mismatched_sample_time_and_axes_are_refused(tmp_path):
                        r"the data has 0.001 s \(1000 Hz\)"):
         identify([record(cexp(2.0, 20.0, n_axes=1, sample_time=1e-3))],
                  PipelineConfig(weights_file=str(weights), order=6))
+
+
+def test_designed_validation_keeps_rate_and_axes(tmp_path):
+    """rcrid design-validation on the SISO 1 kHz data: a plan at 1 kHz on axis x that resolves
+    the 120 Hz mode (truth: 2 zeta f = 2.4 Hz half-power bandwidth; lines_per_bandwidth 4)."""
+    from rcrid_nodes.cli.design_validation import design_from_records
+    from rcrid_nodes.plan import plan_from_dict
+    from rcrid_nodes.validation_design import DesignOptions
+
+    stage, plan, C, record, cfg, _ = _run("siso_1khz", tmp_path)
+    ident = dataclasses.replace(record, plan=dataclasses.replace(
+        plan, experiments=plan.by_purpose("identification")))
+    _, design, d = design_from_records([ident], None, cfg, DesignOptions(), "designed")
+    designed = plan_from_dict(d)
+    assert (designed.sample_time, designed.axes) == (1e-3, ("x",))
+    assert {e.condition for e in designed.experiments} == {"nominal", "shifted"}
+    assert all(e.excite == ("r1_x",) for e in designed.experiments)
+    near = [r for r in design.resonances if abs(r.f_hz - 120.0) < 5.0]
+    assert near and design.line_spacing_hz <= min(r.bandwidth_hz for r in near) / 4 + 1e-12
+    lines_hz = designed.experiments[0].frequencies
+    assert lines_hz.max() < 500.0
+    assert np.min(np.diff(lines_hz[(lines_hz > 115) & (lines_hz < 125)])) <= 2.4 / 4
