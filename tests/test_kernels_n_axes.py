@@ -31,12 +31,14 @@ from rcrid_nodes.fit import (
 from rcrid_nodes.frf import CoprimeFactorFRF
 from rcrid_nodes.gain_bounds import dual_youla_bounds, model_set_bounds
 from rcrid_nodes.lti import freqresp, unit_circle
-from rcrid_nodes.model_set import model_from_perturbation
+from rcrid_nodes.model_set import ModelSetError, model_from_perturbation
 from rcrid_nodes.mu import mu_bounds
 from rcrid_nodes.performance import (
     PerformanceError,
     criterion,
+    hinf_bound,
     performance_lft,
+    weighted_closed_loop,
     worst_case_performance,
 )
 
@@ -376,7 +378,7 @@ def test_envelopes_on_the_whole_axis_contain_members_at_other_sample_times(n):
         s = np.linalg.svd(P, compute_uv=False)
         assert np.all(np.abs(P) <= res.beta_env[k]) and np.all(np.abs(P) >= res.alpha_env[k])
         assert np.all(s[:, 0] <= res.beta_sv_env[k]) and np.all(s[:, -1] >= res.alpha_sv_env[k])
-    with pytest.raises(Exception, match="inside"):
+    with pytest.raises(ModelSetError, match="inside"):
         model_set_bounds(*factors, gamma, [1.0, 1.01 * nyq])
 
 
@@ -414,6 +416,10 @@ def test_criterion_equals_the_closed_loop_of_python_control(n):
         closed = (np.hypot(np.abs(wy * Pf), np.abs(wu)) * np.hypot(np.abs(Cf * v2), np.abs(v1))
                   / np.abs(1 + Cf * Pf))
         np.testing.assert_allclose(r.per_frequency, closed, rtol=1e-9)
+    # the enclosure over the whole unit circle [0, 0.5 / dt] contains the sampled values
+    hb = hinf_bound(weighted_closed_loop(P, C, W), r.f_hz)
+    assert r.value <= hb.upper and hb.lower <= hb.upper <= 1.01 * max(hb.lower, r.value)
+    assert 0.0 <= hb.f_peak_hz <= 0.5 / dt
 
 
 @pytest.mark.parametrize("n", [1, 3])
