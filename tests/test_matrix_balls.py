@@ -45,8 +45,11 @@ def test_norm2_up_is_an_upper_bound_and_tight():
     assert worst < 1e-7  # loose only for (nearly) equal singular values
     generic = norm2_up(X[300:])
     assert np.max(generic / np.linalg.norm(X[300:], 2, axis=(1, 2)) - 1) < 1e-13
+    # scalars: sigma = |x|, to rounding
+    x = _c(rng, 50, 1, 1)
+    np.testing.assert_allclose(norm2_up(x), np.abs(x[:, 0, 0]), rtol=1e-14)
     # vectors and larger matrices
-    for shape in ((1, 5), (4, 1), (3, 4)):
+    for shape in ((1, 5), (4, 1), (3, 4), (3, 3), (6, 6)):
         Y = _c(rng, 20, *shape)
         up_ = norm2_up(Y)
         for k in range(20):
@@ -60,13 +63,14 @@ def _perturb(rng, X, r):
     return _mp(X) + _mp(E)
 
 
+@pytest.mark.parametrize("n", [1, 2, 3])
 @pytest.mark.parametrize("radius", [0.0, 1e-6])
-def test_ball_formula_encloses_exact_value(radius):
-    """A dual-Youla-like chain: X = D^-1, P = N X, H21 = Dc + P Nc, H11 = X Nc, D^-1 of 2x2."""
+def test_ball_formula_encloses_exact_value(radius, n):
+    """A dual-Youla-like chain: X = D^-1, P = N X, H21 = Dc + P Nc, H11 = X Nc, n x n."""
     rng = np.random.default_rng(2)
-    nf = 60
-    N, D, Nc, Dc = _c(rng, nf, 2, 2), _c(rng, nf, 2, 2) + 2 * np.eye(2), _c(rng, nf, 2, 2), \
-        _c(rng, nf, 2, 2)
+    nf = 60 if n == 2 else 20
+    N, D, Nc, Dc = _c(rng, nf, n, n), _c(rng, nf, n, n) + 2 * max(1, n - 1) * np.eye(n), \
+        _c(rng, nf, n, n), _c(rng, nf, n, n)
     balls = [Ball.exact(x, radius) for x in (N, D, Nc, Dc)]
     X = balls[1].inv()
     P = balls[0] @ X
