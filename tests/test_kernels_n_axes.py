@@ -31,6 +31,7 @@ from rcrid_nodes.fit import (
 from rcrid_nodes.frf import CoprimeFactorFRF
 from rcrid_nodes.gain_bounds import dual_youla_bounds, model_set_bounds
 from rcrid_nodes.lti import freqresp, unit_circle
+from rcrid_nodes.lti_bounds import ModalBounds, unit_circle_points
 from rcrid_nodes.model_set import ModelSetError, model_from_perturbation
 from rcrid_nodes.mu import mu_bounds
 from rcrid_nodes.performance import (
@@ -380,6 +381,40 @@ def test_envelopes_on_the_whole_axis_contain_members_at_other_sample_times(n):
         assert np.all(s[:, 0] <= res.beta_sv_env[k]) and np.all(s[:, -1] >= res.alpha_sv_env[k])
     with pytest.raises(ModelSetError, match="inside"):
         model_set_bounds(*factors, gamma, [1.0, 1.01 * nyq])
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_modal_bounds_enclose_a_closed_loop_at_other_sample_times(n):
+    """The verified values and variation of a stable n x n closed loop (lightly damped modes)."""
+    import mpmath as mp
+
+    P, C = modal_plant(n), pd_controller(n)
+    dt = CASES[n][0]
+    T = control.feedback(P * C, control.ss([], [], [], np.eye(n), dt))  # P C (I + P C)^-1
+    assert np.max(np.abs(np.linalg.eigvals(np.asarray(T.A)))) < 1
+    mb = ModalBounds.from_statespace(T, None, "T")
+    f = np.array([0.5, 20.0, CASES[n][2][0][0], 0.3 / dt, 0.499 / dt])
+    z, zerr = unit_circle_points(f, dt)
+    (pd,) = mb.evaluate(z, zerr)
+    eps = 1e-5
+    with mp.workdps(34):
+        A, B, Cm, D = (mp.matrix(np.asarray(getattr(T, k), float).tolist()) for k in "ABCD")
+
+        def exact(theta):
+            M = mp.expj(theta) * mp.eye(A.rows) - A
+            return Cm * (M ** -1) * B + D
+
+        def norm2(M):
+            return mp.sqrt(max(mp.re(e) for e in mp.eighe(M.H * M, eigvals_only=True)))
+
+        for k, fk in enumerate(f):
+            theta = 2 * mp.pi * mp.mpf(fk) * mp.mpf(dt)
+            E = exact(theta)
+            assert norm2(E - mp.matrix(pd.value.c[k].tolist())) <= pd.value.r[k]
+            assert pd.value.r[k] <= 1e-9 * norm2(E)
+            dev = norm2(exact(theta + eps) - E)
+            bound = pd.variation(np.full(f.size, eps))[k]
+            assert dev <= bound <= 1.2 * float(dev) + 1e-12 * float(norm2(E))
 
 
 # --------------------------------------------------------------------------------------
