@@ -14,9 +14,11 @@ import control
 import numpy as np
 import pytest
 
+from rcrid_nodes.errors import DimensionMismatchError, SampleTimeMismatchError
+from rcrid_nodes.factorizations import closed_loop_poles, coinner_lcf
 from rcrid_nodes.fit import (
     FitDimensionError,
-    FitSampleTimeError,
+    FitError,
     Structure,
     _check_fit_inputs,
     _CoprimeProblem,
@@ -24,11 +26,12 @@ from rcrid_nodes.fit import (
     _response,
     _response_reference,
     _starts,
+    fit_control_relevant,
     fit_plain_ls,
     levenberg_marquardt,
     rigid_body_default,
 )
-from rcrid_nodes.frf import CoprimeFactorFRF
+from rcrid_nodes.frf import CoprimeFactorFRF, true_coprime_factors
 from rcrid_nodes.gain_bounds import dual_youla_bounds, model_set_bounds
 from rcrid_nodes.lti import freqresp, unit_circle
 from rcrid_nodes.lti_bounds import ModalBounds, unit_circle_points
@@ -252,6 +255,41 @@ def test_coprime_fit_reaches_zero_on_exact_data_of_the_true_order(n):
     assert np.max(np.abs(Ph - Pt) / np.abs(Pt).max(axis=(1, 2))[:, None, None]) < 1e-6
 
 
+@pytest.mark.parametrize("n", [1, 3])
+def test_control_relevant_fit_recovers_the_truth_from_exact_coprime_factors(n):
+    """fit_control_relevant on noise-free [No; Do] (11) of an order-n truth: criterion ~ 0."""
+    from rcrid_nodes.weights import Weights
+
+    truth, C = modal_plant(n), pd_controller(n)
+    dt = CASES[n][0]
+    assert max(abs(closed_loop_poles(truth, C))) < 1
+    W = Weights(**vars(static_weights(n, dt)))
+    lcf = coinner_lcf(C, W)
+    f = lines(n)
+    ND = true_coprime_factors(freqresp(truth, f), f, lcf, W)
+    data = CoprimeFactorFRF(f=f, lines=np.arange(f.size), NoDo=ND,
+                            cov=np.zeros((f.size, 2 * n * n, 2 * n * n)), var=np.zeros(ND.shape),
+                            dof=3, T=np.zeros((f.size, 2 * n, 2 * n)))
+    res = fit_control_relevant(data, lcf, W, C, n=truth.nstates, n_starts=1,
+                               lawson_iterations=0, max_iter=10)
+    assert res.rigid_body_poles == 2 * n  # the default: a double integrator per axis
+    assert float(res.P_hat.dt) == dt and (res.P_hat.noutputs, res.P_hat.ninputs) == (n, n)
+    scale = np.linalg.norm(ND, ord=2, axis=(1, 2)).max()
+    assert res.criterion < 1e-8 * scale, res.criterion
+    ev = np.linalg.eigvals(np.asarray(res.P_hat.A))
+    assert np.sum(np.abs(ev - 1.0) < 1e-12) == 2 * n
+    g = np.geomspace(0.5, 0.49 / dt, 1500)
+    Pt, Ph = freqresp(truth, g), freqresp(res.P_hat, g)
+    assert np.max(np.abs(Ph - Pt) / np.abs(Pt).max(axis=(1, 2))[:, None, None]) < 1e-6
+    # the factors (12) realise the model, and the dense grid of J(P^, C) ends below Nyquist
+    NDh = freqresp(res.N_hat, g) @ np.linalg.inv(freqresp(res.D_hat, g))
+    np.testing.assert_allclose(NDh, Ph, atol=1e-8 * np.abs(Ph).max())
+    assert res.performance_grid > 4000 and np.isfinite(res.performance)
+    # too low an order for 2n rigid-body poles is refused with the n-axis count
+    with pytest.raises(FitError, match=f"below the {2 * n} integrating"):
+        fit_control_relevant(data, lcf, W, C, n=2 * n - 1)
+
+
 def test_fit_inputs_must_be_square_and_of_one_sample_time():
     truth, C, W, lcf, data = _coprime_setup(3)
     assert _check_fit_inputs(data, lcf, W, C) == (3, 1e-4)
@@ -263,7 +301,7 @@ def test_fit_inputs_must_be_square_and_of_one_sample_time():
     with pytest.raises(FitDimensionError, match="weight Wu must be 3 x 3"):
         _check_fit_inputs(data, lcf, W1, C)
     W2 = SimpleNamespace(**{**vars(W), "V2": static_weights(3, 2e-4).V2})
-    with pytest.raises(FitSampleTimeError, match=r"weight V2 has dt = 0.0002 s.*0.0001 s"):
+    with pytest.raises(SampleTimeMismatchError, match=r"weight V2 has 0.0002 s.*0.0001 s"):
         _check_fit_inputs(data, lcf, W2, C)
     with pytest.raises(FitDimensionError, match=r"\(nf, p, p\)"):
         fit_plain_ls(np.zeros((10, 2, 3)), np.arange(1.0, 11.0), n=6, dt=1e-4)
@@ -486,10 +524,10 @@ def test_worst_case_performance_brackets_sampled_members(n):
 def test_performance_refuses_mixed_sample_times_and_sizes():
     P, C, W, dt = _loop(3)
     W2 = SimpleNamespace(**{**vars(W), "V1": static_weights(3, 2 * dt).V1})
-    with pytest.raises(PerformanceError, match="different sample times"):
+    with pytest.raises(SampleTimeMismatchError, match="sample times disagree"):
         criterion(P, C, W2)
     W3 = SimpleNamespace(**{**vars(W), "Wy": static_weights(1, dt).Wy})
-    with pytest.raises(PerformanceError, match="Wy must be square 3 x 3"):
+    with pytest.raises(DimensionMismatchError, match="Wy must be square 3 x 3"):
         criterion(P, C, W3)
     with pytest.raises(PerformanceError, match="give f_hz"):
         criterion(lambda f: freqresp(P, f), lambda f: freqresp(C, f),

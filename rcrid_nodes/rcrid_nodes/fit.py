@@ -76,7 +76,7 @@ import control
 import numpy as np
 import scipy.linalg
 
-from rcrid_nodes.errors import RcridError
+from rcrid_nodes.errors import DimensionMismatchError, RcridError, SampleTimeError
 from rcrid_nodes.factorizations import (
     CoinnerLCF,
     NotStabilizingError,
@@ -84,15 +84,12 @@ from rcrid_nodes.factorizations import (
     control_relevant_rcf,
 )
 from rcrid_nodes.frf import ClosedLoopFRF, CoprimeFactorFRF
-from rcrid_nodes.lti import freqresp, unit_circle
+from rcrid_nodes.lti import check_same_sample_time, freqresp, unit_circle
 from rcrid_nodes.weights import Weights
 
 #: Integrating poles the model holds for the two rigid-body (double-integrator) axes of the
 #: wafer stage; the fits default to ``2 n`` for ``n`` axes (:func:`rigid_body_default`).
 RIGID_BODY_POLES = 4
-
-#: Relative difference above which two sample times (controller, factors, weights) disagree.
-SAMPLE_TIME_RTOL = 1e-9
 
 
 class FitError(RcridError):
@@ -103,12 +100,8 @@ class OrderTooLowError(FitError):
     """The requested McMillan degree cannot hold the integrating poles the data require."""
 
 
-class FitDimensionError(FitError):
+class FitDimensionError(FitError, DimensionMismatchError):
     """Data, controller, factors or weights are not square ``n x n`` of one ``n``."""
-
-
-class FitSampleTimeError(FitError):
-    """Controller, factors and weights of a fit carry different sample times."""
 
 
 def rigid_body_default(n_axes: int) -> int:
@@ -898,11 +891,11 @@ def _check_fit_inputs(data: CoprimeFactorFRF, lcf: CoinnerLCF, weights: Weights,
 
     ``p`` is taken from the controller (square ``p x p``); ``[No; Do]`` must be
     ``(nf, 2p, p)``, ``De~`` ``p x p``, ``Ne~`` ``p x 2p`` and every weight ``p x p``, all
-    with ``C``'s ``dt`` (relative difference at most :data:`SAMPLE_TIME_RTOL`).
+    with ``C``'s ``dt`` (:func:`rcrid_nodes.lti.check_same_sample_time`).
     """
     if not isinstance(C, control.StateSpace) or not control.isdtime(C, strict=True):
-        raise FitSampleTimeError("fit: the controller C must be a discrete-time "
-                                 "control.StateSpace with a numeric dt")
+        raise SampleTimeError("fit: the controller C must be a discrete-time "
+                              "control.StateSpace with a numeric dt")
     p = C.noutputs
     if C.ninputs != p:
         raise FitDimensionError(f"fit: the controller C must be square n x n, got "
@@ -920,10 +913,9 @@ def _check_fit_inputs(data: CoprimeFactorFRF, lcf: CoinnerLCF, weights: Weights,
         if (sys.noutputs, sys.ninputs) != want:
             raise FitDimensionError(f"fit: {name} must be {want[0]} x {want[1]} for the "
                                     f"{p} x {p} controller, got {sys.noutputs} x {sys.ninputs}")
-        other = float(sys.dt) if control.isdtime(sys, strict=True) else float("nan")
-        if not abs(other - dt) <= SAMPLE_TIME_RTOL * dt:
-            raise FitSampleTimeError(f"fit: {name} has dt = {other!r} s, the controller C has "
-                                     f"dt = {dt!r} s; they must agree")
+        if not control.isdtime(sys, strict=True):
+            raise SampleTimeError(f"fit: {name} must be discrete-time with a numeric dt")
+        check_same_sample_time(float(sys.dt), f"fit: {name}", dt, "the controller C")
     return p, dt
 
 
@@ -1065,7 +1057,7 @@ def fit_control_relevant(
     FitDimensionError
         ``C`` not square ``p x p``, or data ``(nf, 2p, p)``, factors or weights of other
         sizes.
-    FitSampleTimeError
+    rcrid_nodes.errors.SampleTimeMismatchError
         ``C``, ``lcf`` and ``weights`` with different ``dt`` (the fit's unit-circle map and
         its dense grid up to ``0.5 / dt`` use ``C.dt``).
     FitError

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from rcrid_nodes.errors import RcridError
+from rcrid_nodes.errors import DimensionMismatchError, RcridError, SampleTimeError
 from rcrid_nodes.gain_bounds import sup_gain
-from rcrid_nodes.lti import freqresp
+from rcrid_nodes.lti import check_same_sample_time, freqresp
 from rcrid_nodes.model_set import LFT, _check_gamma
 
 __all__ = [
@@ -44,12 +44,10 @@ __all__ = [
 #: sample frequency ``1 / dt``).
 F_MIN_HZ: float = 0.1
 F_MAX_FS: float = 0.4995
-#: Relative difference above which the sample times of two systems disagree.
-SAMPLE_TIME_RTOL: float = 1e-9
 
 
 class PerformanceError(RcridError):
-    """The systems of a criterion do not fit together (sizes, sample times) or give no grid."""
+    """A criterion has no frequency grid: neither ``f_hz`` nor a system with a ``dt``."""
 
 
 def default_grid(dt: float, n_base: int = 2000) -> np.ndarray:
@@ -62,23 +60,23 @@ def sample_time_of(*systems) -> float | None:
 
     Raises
     ------
-    PerformanceError
-        Two systems with different ``dt`` (relative difference above
-        :data:`SAMPLE_TIME_RTOL`), or a continuous-time one.
+    rcrid_nodes.errors.SampleTimeMismatchError
+        Two systems with different ``dt`` (:func:`rcrid_nodes.lti.check_same_sample_time`).
+    rcrid_nodes.errors.SampleTimeError
+        A continuous-time system.
     """
     dt = None
-    for s in systems:
+    for k, s in enumerate(systems):
         if not isinstance(s, control.LTI):
             continue
         if not control.isdtime(s, strict=True):
-            raise PerformanceError("performance: every system must be discrete-time with a "
-                                   f"numeric dt, got dt = {s.dt!r}")
-        d = float(s.dt)
+            raise SampleTimeError("performance: every system must be discrete-time with a "
+                                  f"numeric dt, got dt = {s.dt!r}")
         if dt is None:
-            dt = d
-        elif not abs(d - dt) <= SAMPLE_TIME_RTOL * dt:
-            raise PerformanceError(f"performance: the systems have different sample times, "
-                                   f"{dt!r} s and {d!r} s")
+            dt, first = float(s.dt), k
+        else:
+            check_same_sample_time(float(s.dt), f"performance: system {k}", dt,
+                                   f"system {first}")
     return dt
 
 
@@ -223,8 +221,8 @@ def _check_square(**responses: np.ndarray) -> None:
     p = X0.shape[1]
     for name, X in responses.items():
         if X.shape[1:] != (p, p):
-            raise PerformanceError(f"performance: {name} must be square {p} x {p} like "
-                                   f"{first}, got {' x '.join(map(str, X.shape[1:]))}")
+            raise DimensionMismatchError(f"performance: {name} must be square {p} x {p} like "
+                                         f"{first}, got {' x '.join(map(str, X.shape[1:]))}")
 
 
 def criterion(P, C, weights, f_hz: np.ndarray | None = None, **search) -> CriterionResult:
@@ -250,8 +248,10 @@ def criterion(P, C, weights, f_hz: np.ndarray | None = None, **search) -> Criter
 
     Raises
     ------
+    rcrid_nodes.errors.DimensionMismatchError, rcrid_nodes.errors.SampleTimeMismatchError
+        Systems of different sizes or sample times.
     PerformanceError
-        Systems of different sizes or sample times, or no grid.
+        No grid.
     """
     search = _search_grid(f_hz, search, P, C, *(getattr(weights, n)
                                                 for n in ("Wy", "Wu", "V2", "V1")))
@@ -483,8 +483,10 @@ def worst_case_performance(
 
     Raises
     ------
+    rcrid_nodes.errors.DimensionMismatchError, rcrid_nodes.errors.SampleTimeMismatchError
+        Systems of different sizes or sample times.
     PerformanceError
-        Systems of different sizes or sample times, or no grid.
+        No grid.
 
     Notes
     -----
