@@ -31,6 +31,8 @@ from rcrid_nodes.lti import freqresp
 from rcrid_nodes.model_set import perturbation_from_plant
 from rcrid_nodes.pipeline import PipelineConfig, identify
 from rcrid_nodes.plan import load_plan, plan_signal
+from rcrid_nodes.plots import FIGURE_FILES
+from rcrid_nodes.results import Results
 from sim_plant.model import NoiseConfig, simulate_closed_loop, true_plant_frf
 from sim_plant.plant_file import load_plant_file
 from sim_plant.zoo import closed_loop_poles, dense_frequency_grid, plant_poles
@@ -139,6 +141,16 @@ def test_chain_against_the_truth(name, tmp_path):
     # beta is finite over the control band: the bounds say something there
     cb = (f_grid >= 0.5 * bw) & (f_grid <= bw)
     assert np.all(np.isfinite(a["beta_sv"][cb]))
+
+    # 4. results folder and figures for n axes; the models come back at the data's dt
+    out = tmp_path / "results"
+    res.save(out, plots=True)
+    back = Results.load(out)
+    assert (back.summary["n_axes"], back.summary["sample_time"]) == (n, dt)
+    P_back = back.model("P_hat")
+    assert float(P_back.dt) == dt
+    np.testing.assert_array_equal(np.asarray(P_back.A), np.asarray(P_hat.A))
+    assert all((out / f).stat().st_size > 10_000 for f in FIGURE_FILES.values())
 
 
 def test_mismatched_sample_time_and_axes_are_refused(tmp_path):

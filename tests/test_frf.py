@@ -207,3 +207,45 @@ def test_frf_from_bag_round_trip_and_missing_topic(tmp_path):
     _write_bag(tmp_path / "no_u", rec, skip=("/stage/u",))
     with pytest.raises(MissingTopicError, match="/stage/u"):
         frf_from_bag(tmp_path / "no_u")
+
+
+@pytest.mark.parametrize(("plant", "axes", "dt", "mass", "bandwidth"), [
+    ("siso_1khz.yaml", ["x"], 1e-3, 2.0, 20.0),
+    ("three_axis_10khz.yaml", ["x", "y", "z"], 1e-4, 10.0, 100.0),
+])
+def test_noise_free_frf_is_exact_for_n_axes(plant, axes, dt, mass, bandwidth):
+    """n = 1 at 1 kHz, n = 3 at 10 kHz: T and [No; Do] equal the truth of eqs. (2), (11).
+
+    20 transient periods: the lightly damped modes decay to rounding before the steady state.
+    """
+    from rcrid_nodes.lti import freqresp
+    from sim_plant.plant_file import load_plant_file
+
+    stage = load_plant_file(Path(__file__).resolve().parents[1] / "examples" / "plants" / plant)
+    n = len(axes)
+    plan = plan_from_dict({"sample_time": dt, "axes": axes, "period_samples": 400, "experiments": [
+        {"name": f"id_{a}", "excite": [f"r1_{a}"], "grid": {"type": "all", "f_max": 0.3 / dt},
+         "amplitude": {"type": "flat", "rms": 1.0}, "periods": 2, "transient_periods": 20, "seed": 2}
+        for a in axes] + [{"name": "id_r2", "excite": [f"r2_{axes[0]}"], "periods": 2,
+                           "grid": {"type": "all", "f_max": 0.3 / dt},
+                           "transient_periods": 20, "amplitude": {"type": "flat", "rms": 1e-6}}]})
+    C = cexp(mass, bandwidth, n_axes=n, sample_time=dt)
+    r = plan_signal(plan)
+    out = simulate_closed_loop(C, r, plan.conditions, NO_NOISE, stage=stage)
+    rec = ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=out["y"],
+                           u=out["u"], r1=r[:, n:], r2=r[:, :n], source="simulated")
+    frf = closed_loop_frf(rec)
+    assert frf.T.shape == (frf.f.size, 2 * n, 2 * n) and frf.T_r1_cov.shape[1:] == (2 * n * n,) * 2
+    np.testing.assert_allclose(frf.f, np.arange(1, 121) / (400 * dt))
+    Cf = freqresp(C, frf.f)
+    P = true_plant_frf(frf.f, stage=stage)
+    S = np.linalg.inv(np.eye(n) + Cf @ P)
+    CI = np.concatenate([Cf, np.broadcast_to(np.eye(n), (frf.f.size, n, n))], axis=2)
+    T = np.concatenate([P @ S, S], axis=1) @ CI
+    assert np.max(np.abs(frf.T - T)) / np.max(np.abs(T)) < 1e-8
+    w = default_weights(n, dt)
+    lcf = coinner_lcf(C, w)
+    cf = coprime_factor_frf(frf, lcf, w)
+    truth = true_coprime_factors(P, frf.f, lcf, w)
+    assert cf.NoDo.shape == (frf.f.size, 2 * n, n)
+    assert np.max(np.abs(cf.NoDo - truth)) / np.max(np.abs(truth)) < 1e-8
