@@ -135,3 +135,43 @@ def test_closed_loop_poles_match_python_control(setup):
     ref = control.poles(control.feedback(control.series(C, P), np.eye(2)))
     ours = closed_loop_poles(P, C)
     np.testing.assert_allclose(np.sort_complex(ours), np.sort_complex(ref), atol=1e-8)
+
+
+@pytest.mark.parametrize(("plant", "dt", "mass", "bandwidth"), [
+    ("siso_1khz.yaml", 1e-3, 2.0, 20.0), ("three_axis_10khz.yaml", 1e-4, 10.0, 100.0)])
+def test_factorizations_for_n_axes(plant, dt, mass, bandwidth):
+    """Theorem 3, (14) and (12) for n = 1 at 1 kHz and n = 3 at 10 kHz on a dense grid."""
+    from pathlib import Path
+
+    from rcrid_nodes.errors import DimensionMismatchError, SampleTimeMismatchError
+    from sim_plant.model import true_plant as plant_of
+    from sim_plant.plant_file import load_plant_file
+
+    stage = load_plant_file(Path(__file__).resolve().parents[1] / "examples" / "plants" / plant)
+    n = len(stage.axes)
+    C = cexp(mass, bandwidth, n_axes=n, sample_time=dt)
+    w = default_weights(n, dt)
+    f = np.unique(np.concatenate([np.linspace(0.5, 0.5 / dt - 0.5, 4000), np.geomspace(1e-3, 0.5, 100)]))
+    I = np.broadcast_to(np.eye(n), (f.size, n, n))
+    lcf = coinner_lcf(C, w)
+    Ne, De = freqresp(lcf.Ne, f), freqresp(lcf.De, f)
+    assert Ne.shape[1:] == (n, 2 * n) and float(lcf.Ne.dt) == dt
+    np.testing.assert_allclose(Ne @ _H(Ne), I, atol=TOL)
+    wide = np.concatenate([freqresp(C, f) @ freqresp(w.V2, f), freqresp(w.V1, f)], axis=2)
+    err = np.abs(np.linalg.solve(De, Ne) - wide).max(axis=(1, 2)) / np.abs(wide).max(axis=(1, 2))
+    assert err.max() < TOL
+    rcf = weighted_normalized_rcf(C, w)
+    G = np.concatenate([freqresp(w.Wu, f) @ freqresp(rcf.Nc, f),
+                        freqresp(w.Wy, f) @ freqresp(rcf.Dc, f)], axis=1)
+    np.testing.assert_allclose(_H(G) @ G, I, atol=TOL)
+    P = plant_of(stage=stage)
+    N, D = control_relevant_rcf(P, lcf, w, C)
+    assert (N.noutputs, N.ninputs, float(N.dt)) == (n, n, dt)
+    fp = f[f > 0.4]
+    Ne2 = freqresp(lcf.Ne2, fp)
+    D12 = np.linalg.inv(freqresp(lcf.De, fp) + Ne2 @ np.linalg.solve(freqresp(w.V2, fp), freqresp(P, fp)))
+    np.testing.assert_allclose(freqresp(D, fp), D12, atol=TOL * abs(D12).max())
+    with pytest.raises(SampleTimeMismatchError, match="controller C has 0.0004 s"):
+        coinner_lcf(cexp(mass, bandwidth, n_axes=n), w)
+    with pytest.raises(DimensionMismatchError, match=f"must be {n}x{n} like the weights"):
+        coinner_lcf(cexp(mass, bandwidth, n_axes=n + 1, sample_time=dt), w)
