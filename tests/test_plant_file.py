@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import yaml
 
+from rcrid_nodes.controller import cexp
 from rcrid_nodes.errors import RcridError
 from rcrid_nodes.lti import freqresp
 from sim_plant.model import (
@@ -48,25 +49,9 @@ EXAMPLES = REPO / "examples" / "plants"
 EXAMPLE_FILES = (("siso_1khz.yaml", 2.0, 20.0), ("three_axis_10khz.yaml", 10.0, 100.0))
 
 
-def _diagonal_controller(mass: float, bandwidth_hz: float, n: int, ts: float) -> control.StateSpace:
-    """A stabilising decentralised PD-lead with integrator and low-pass, built here (not cexp).
-
-    Per axis ``K (s + wc/8)/s (s/(wc/4) + 1)/(s/(4 wc) + 1)`` with a 2nd-order low-pass at
-    6 wc, Tustin at ``ts``; ``K`` gives loop gain 1 with ``1/(m s^2)`` at ``wc``.
-    """
-    wc = 2 * np.pi * bandwidth_hz
-    s = control.tf("s")
-    wl = 6 * wc
-    shape = (s + wc / 8) / s * (s / (wc / 4) + 1) / (s / (4 * wc) + 1) * wl**2 / (s**2 + 1.2 * wl * s + wl**2)
-    sd = control.c2d(control.ss(shape), ts, method="tustin", prewarp_frequency=wc)
-    rigid = control.c2d(control.tf([1.0 / mass], [1.0, 0.0, 0.0]), ts, method="zoh")
-    z = np.exp(1j * wc * ts)
-    k = 1.0 / abs(complex(sd(z)) * complex(rigid(z)) / z)
-    axis = control.ss(sd.A, sd.B, sd.C * k, sd.D * k, ts)
-    out = axis
-    for _ in range(n - 1):
-        out = control.append(out, axis)
-    return out
+def _cexp(mass: float, bandwidth_hz: float, n: int, ts: float) -> control.StateSpace:
+    """Cexp for ``n`` axes at ``ts``: the decentralised PID-with-lead the rig uses."""
+    return cexp(mass, bandwidth_hz, n_axes=n, sample_time=ts)
 
 
 def _per_sample(stage: StateSpaceStage, controller: control.StateSpace, r: np.ndarray,
@@ -168,7 +153,7 @@ def test_examples_match_the_physics_they_describe() -> None:
 def test_per_sample_and_offline_simulators_agree(fname: str, mass: float, bandwidth: float) -> None:
     stage = load_plant_file(EXAMPLES / fname)
     n = stage.n_axes
-    controller = _diagonal_controller(mass, bandwidth, n, stage.sample_time)
+    controller = _cexp(mass, bandwidth, n, stage.sample_time)
     count = 3000
     r = _references(n, count, seed=5)
     schedule = ((0, "nominal"), (1234, "shifted"))
@@ -230,8 +215,6 @@ def test_exported_default_stage_gives_the_builtin_samples(tmp_path: Path) -> Non
         for key in "ABCD":
             np.testing.assert_array_equal(np.asarray(getattr(true_plant(cname, stage=stage), key)),
                                           np.asarray(getattr(true_plant(cname), key)))
-    from rcrid_nodes.controller import cexp
-
     r = _references(2, 1500, seed=8)
     schedule = ((0, "nominal"), (500, "corner"), (1001, "x_far"))
     noise = NoiseConfig(seed=7)
@@ -323,8 +306,8 @@ BAD = {
                       r"condition 'shifted': A has shape 1 x 1, need 7 x 7"),
     "too_many_states": (_set(("conditions", "nominal", "A"), _BIG), "A has 201 states, need 1 to 200"),
     "nonzero_D": (_set(("conditions", "nominal", "D"), [[0.5]]), "condition 'nominal': D must be zero"),
-    "sample_time_range": (_set(("sample_time",), 1e-6), r"sample_time must lie in \[2.5e-05, 0.1\] s"),
-    "sample_time_ns": (_set(("sample_time",), 1.0000001e-3), "not a whole number of nanoseconds"),
+    "sample_time_range": (_set(("sample_time",), 1e-6), r"sample_time: must be in \[2.5e-05, 0.1\] s"),
+    "sample_time_ns": (_set(("sample_time",), 1.0000001e-3), "must be a whole number of nanoseconds"),
     "sample_time_text": (_set(("sample_time",), "1 ms"), "sample_time must be a number"),
     "too_many_axes": (_set(("axes",), [f"a{i}" for i in range(9)]), "axes must name 1 to 8 axes"),
     "duplicate_axes": (_set(("axes",), ["x", "x"]), "axis names must be distinct"),
@@ -372,7 +355,7 @@ def test_state_space_stage_works_everywhere_a_modal_stage_does() -> None:
     from sim_plant.zoo import closed_loop_poles, loop_margins, plant_poles
 
     st = THREE_AXIS_10KHZ
-    K = _diagonal_controller(10.0, 100.0, 3, st.sample_time)
+    K = _cexp(10.0, 100.0, 3, st.sample_time)
     for cname in st.condition_names:
         poles = plant_poles(st, cname)
         np.testing.assert_allclose(np.sort(np.abs(poles)), np.sort(np.abs(np.linalg.eigvals(
@@ -384,7 +367,7 @@ def test_state_space_stage_works_everywhere_a_modal_stage_does() -> None:
         m = loop_margins(st, cname, K, n_base=4000)
         assert 0 < m.stability_margin < 0.01 and 1.0 < m.ms < 3.0
     with pytest.raises(PlantError, match="controller must be 3x3"):
-        loop_margins(st, "nominal", _diagonal_controller(10.0, 100.0, 2, st.sample_time))
+        loop_margins(st, "nominal", _cexp(10.0, 100.0, 2, st.sample_time))
     with pytest.raises(PlantError, match=r"r must have shape \(N, 6\)"):
         simulate_closed_loop(K, np.zeros((5, 4)), stage=st)
     with pytest.raises(PlantError, match="unknown operating condition 'far'.*stage 'three_axis_10khz'"):
@@ -424,3 +407,15 @@ def test_npz_plant_file_is_the_yaml_one(tmp_path: Path) -> None:
         load_plant_file(tmp_path / "huge.npz")
     with pytest.raises(PlantFileError, match="cannot be read"):
         load_plant_file(tmp_path / "missing.npz")
+
+
+@pytest.mark.parametrize(("fname", "mass", "bandwidth"), EXAMPLE_FILES)
+def test_cexp_stabilises_the_examples(fname: str, mass: float, bandwidth: float) -> None:
+    from sim_plant.zoo import loop_margins
+
+    stage = load_plant_file(EXAMPLES / fname)
+    K = _cexp(mass, bandwidth, stage.n_axes, stage.sample_time)
+    for cname in stage.condition_names:
+        m = loop_margins(stage, cname, K, n_base=20_000)
+        # the zoo's requirements (tests/test_zoo.py): stable with margin, modulus margin < 3.5
+        assert m.stability_margin > 5e-4 and m.ms < 3.5, (cname, m)

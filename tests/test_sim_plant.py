@@ -298,12 +298,12 @@ def test_errors_are_named_and_sample_times_checked() -> None:
     assert isinstance(info.value, RcridError)
     for ts in (25e-6, 1e-4, 4e-4, 1e-3, 0.1, 1.5e-5 * 2):
         assert check_sample_time(ts, "t") == ts
-    for ts, pattern in ((2.4e-5, "must lie in"), (0.11, "must lie in"), (float("nan"), "must lie in"),
+    for ts, pattern in ((2.4e-5, "must be in"), (0.11, "must be in"), (float("nan"), "must be in"),
                         (1e-4 + 1e-11, "whole number of nanoseconds"), (True, "must be a number"),
                         ("1e-3", "must be a number")):
         with pytest.raises(PlantError, match=pattern):
             check_sample_time(ts, "t")
-    with pytest.raises(PlantError, match="ModalStage 'wafer_stage': sample_time .* whole number"):
+    with pytest.raises(PlantError, match="ModalStage 'wafer_stage': sample_time: must be a whole number"):
         dataclasses.replace(WAFER_STAGE, sample_time=4e-4 + 1e-11)
     assert check_axes(["x", "y_2", "Z"], "t") == ("x", "y_2", "Z")
     for axes, pattern in (([], "1 to 8"), (["x"] * 2, "distinct"), (["x-1"], "must match"), ("xy", "list")):

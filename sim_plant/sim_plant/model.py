@@ -88,15 +88,13 @@ import control
 import numpy as np
 import scipy.linalg
 
+from rcrid_nodes import lti
 from rcrid_nodes.errors import RcridError
+from rcrid_nodes.lti import MAX_SAMPLE_TIME, MIN_SAMPLE_TIME  # noqa: F401 - the limits, re-exported
+from rcrid_nodes.plan import MAX_AXES
 
 #: Sample time [s] of the default stage (fs = 2.5 kHz).
 SAMPLE_TIME: float = 4e-4
-#: Shortest and longest accepted sample time [s] (40 kHz down to 10 Hz, docs/any_stage.md).
-MIN_SAMPLE_TIME: float = 25e-6
-MAX_SAMPLE_TIME: float = 0.1
-#: Most axes (inputs = outputs) of a plant.
-MAX_AXES: int = 8
 #: Most states of a plant given as matrices (:class:`StateSpaceStage`).
 MAX_PLANT_STATES: int = 200
 #: Most operating conditions of a plant given as matrices.
@@ -157,6 +155,9 @@ _AXIS_NAME = re.compile(r"[A-Za-z0-9_]+")
 def check_sample_time(sample_time: float, where: str) -> float:
     """Check a sample time: whole nanoseconds within [MIN_SAMPLE_TIME, MAX_SAMPLE_TIME].
 
+    :func:`rcrid_nodes.lti.check_sample_time` (the rule every part of rcrid applies), its
+    error as a :class:`PlantError`.
+
     Parameters
     ----------
     sample_time : float
@@ -175,16 +176,10 @@ def check_sample_time(sample_time: float, where: str) -> float:
         If it is not a finite number in range or not a whole number of nanoseconds.
 
     """
-    if isinstance(sample_time, bool) or not isinstance(sample_time, (int, float, np.floating, np.integer)):
-        raise PlantError(f"{where}: sample_time must be a number [s], got {type(sample_time).__name__}")
-    ts = float(sample_time)
-    if not np.isfinite(ts) or not MIN_SAMPLE_TIME <= ts <= MAX_SAMPLE_TIME:
-        raise PlantError(f"{where}: sample_time must lie in [{MIN_SAMPLE_TIME:g}, {MAX_SAMPLE_TIME:g}] s, "
-                         f"got {ts!r}")
-    ns = ts * 1e9
-    if abs(ns - round(ns)) > 1e-3:
-        raise PlantError(f"{where}: sample_time {ts!r} s is not a whole number of nanoseconds")
-    return ts
+    try:
+        return lti.check_sample_time(sample_time, f"{where}: sample_time")
+    except RcridError as exc:
+        raise PlantError(str(exc)) from None
 
 
 def check_axes(axes: Sequence[str], where: str) -> tuple[str, ...]:
