@@ -200,35 +200,11 @@ class SupGain:
 
 def _beta_of_d(x, g11, g12, h21, h22):
     """``beta(d)`` at ``d = exp(x)`` (module docstring), ``inf`` where infeasible."""
-    if g11.shape[1] <= 2 and h21.shape[1] <= 2:
-        return _BetaSmall(g11, g12, h21, h22)(x)
-    d = np.exp(x)[:, None, None]
-    R1 = np.concatenate([g11, g12 / d], 2)
-    R2 = np.concatenate([h21, h22 / d], 2)
-    n = R1.shape[2]
-    IA = np.eye(n) - _herm(R1) @ R1
-    try:
-        L = np.linalg.cholesky(IA)
-        ok = np.ones(x.shape, bool)
-    except np.linalg.LinAlgError:
-        # at least one infeasible line: test each (rare, only near the left bracket end)
-        lam_min = np.linalg.eigvalsh(IA)[:, 0]
-        ok = lam_min > 0
-        IA = np.where(ok[:, None, None], IA, np.eye(n))
-        try:
-            L = np.linalg.cholesky(IA)
-        except np.linalg.LinAlgError:  # eigvalsh and cholesky disagree at the edge
-            ok[:] = False
-            L = np.broadcast_to(np.eye(n), IA.shape)
-    Y = np.linalg.solve(L, _herm(R2))  # R2 (I - A)^-1 R2^H = Y^H Y
-    S = _herm(Y) @ Y
-    lam = S[:, 0, 0].real if S.shape[1] == 1 else np.linalg.eigvalsh(S)[:, -1]
-    beta = np.exp(x) * np.sqrt(np.maximum(lam, 0.0))
-    return np.where(ok & np.isfinite(beta), beta, np.inf)
+    return _BetaSmall(g11, g12, h21, h22)(x)
 
 
 def _gram(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """``X Y^H`` for stacks with at most two rows each (explicit sums: no per-matrix call)."""
+    """``X Y^H`` for stacks with few rows each (explicit sums: no per-matrix call)."""
     out = np.empty((X.shape[0], X.shape[1], Y.shape[1]), complex)
     for i in range(X.shape[1]):
         for j in range(Y.shape[1]):
@@ -237,13 +213,16 @@ def _gram(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
 
 
 class _BetaSmall:
-    """:func:`_beta_of_d` for ``k_in <= 2`` rows of ``R1`` and ``p <= 2`` rows of ``R2``.
+    """:func:`_beta_of_d` by the push-through identity on ``k_in`` and ``p`` rows.
 
     Push-through: ``R2 (I - R1^H R1)^-1 R2^H = R2 R2^H + Y^H Q^-1 Y`` with
     ``Q = I - R1 R1^H`` (``k_in x k_in``) and ``Y = R1 R2^H``; feasibility
     (``sigma_max(R1) < 1``) is ``Q > 0``. With ``R1 = [g11, g12 / d]``,
     ``R2 = [h21, h22 / d]`` every Gram block is ``X0 + X1 / d^2``, so the blocks are formed
-    once and each evaluation of the search is closed-form 2 x 2 algebra on arrays.
+    once and each evaluation of the search is closed-form 2 x 2 algebra on arrays for
+    ``k_in, p <= 2`` (one and two axes) and, for more axes, batched ``k_in x k_in`` and
+    ``p x p`` Hermitian eigenvalue problems and one inverse (instead of a Cholesky factor
+    and solve of the ``(k_out + m)``-square ``I - R1^H R1``).
     """
 
     def __init__(self, g11, g12, h21, h22) -> None:
@@ -254,6 +233,8 @@ class _BetaSmall:
         self.C0, self.C1 = _gram(h21, h21), _gram(h22, h22)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
+        if self.k > 2 or self.p > 2:
+            return self._batched(x)
         d = np.exp(x)
         w = 1.0 / (d * d)
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
@@ -285,6 +266,25 @@ class _BetaSmall:
                 s1, s2 = S[:, 0, 0].real, S[:, 1, 1].real
                 off = np.abs(S[:, 0, 1])
                 lam = 0.5 * (s1 + s2) + np.sqrt(0.25 * (s1 - s2) ** 2 + off**2)
+            beta = d * np.sqrt(np.maximum(lam, 0.0))
+        return np.where(ok & np.isfinite(beta), beta, np.inf)
+
+    def _batched(self, x: np.ndarray) -> np.ndarray:
+        """The same for ``k_in > 2`` or ``p > 2`` with batched LAPACK calls."""
+        d = np.exp(x)
+        w = (1.0 / (d * d))[:, None, None]
+        eye = np.eye(self.k)
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            Q = eye - (self.A0 + self.A1 * w)  # I - R1 R1^H
+            Y = self.B0 + self.B1 * w  # k x p
+            S = self.C0 + self.C1 * w  # p x p
+            ok = np.all(np.isfinite(Q), axis=(1, 2)) & np.all(np.isfinite(Y), axis=(1, 2))
+            Q = np.where(ok[:, None, None], Q, eye)
+            ok &= np.linalg.eigvalsh(Q)[:, 0] > 0
+            Qi = np.linalg.inv(np.where(ok[:, None, None], Q, eye))
+            S = S + _herm(Y) @ Qi @ np.where(ok[:, None, None], Y, 0.0)
+            S = np.where(np.all(np.isfinite(S), axis=(1, 2))[:, None, None], S, 0.0)
+            lam = S[:, 0, 0].real if self.p == 1 else np.linalg.eigvalsh(S)[:, -1]
             beta = d * np.sqrt(np.maximum(lam, 0.0))
         return np.where(ok & np.isfinite(beta), beta, np.inf)
 
@@ -440,13 +440,7 @@ def sup_gain(lft: LFT, gamma: float, iterations: int = 90) -> SupGain:
         lo = np.maximum(x_min + 1e-10, centre - 25.0)
         hi = np.maximum(centre, lo) + 25.0
 
-        if k_in <= 2 and p <= 2:
-            fun = _BetaSmall(g11o, g12o, h21o, h22o)
-        else:
-            def fun(x: np.ndarray) -> np.ndarray:
-                return _beta_of_d(x, g11o, g12o, h21o, h22o)
-
-        x, b = golden_section(fun, lo, hi, iterations)
+        x, b = golden_section(_BetaSmall(g11o, g12o, h21o, h22o), lo, hi, iterations)
         beta_est[ok] = b
         dopt[ok] = np.exp(x)
         beta_hat[ok] = _verify(h11[ok], h12[ok], h21o, h22o, gamma, x, b)
