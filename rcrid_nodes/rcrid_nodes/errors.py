@@ -16,6 +16,14 @@ class ParameterError(RcridError):
     """A parameter (file, node parameter, command-line value) is unknown, mistyped or out of range."""
 
 
+class TopicMapError(ParameterError):
+    """A topic map file (``rcrid analyze --topic-map``) is malformed or does not fit the bag.
+
+    Unknown or missing keys, a field path the message type does not have, a ``select``
+    naming a joint the message does not carry, a channel count other than the plan's axes.
+    """
+
+
 class CdrError(RcridError):
     """A serialized CDR message does not have the expected layout."""
 
@@ -52,6 +60,18 @@ class SampleIndexError(BagError):
     """The sample index of a topic has a gap, a duplicate or is out of order."""
 
 
+class StampJitterError(SampleIndexError):
+    """A time stamp is further from its sample instant ``t0 + k Ts`` than the tolerance allows.
+
+    Raised by :func:`rcrid_nodes.foreign_bag.read_foreign_bag` for ``index: stamp`` or
+    ``log_time`` (the message names the topic, the message, the stamp and the deviation).
+    """
+
+
+class UnsupportedBagError(BagError):
+    """A bag's storage, serialization or format cannot be read (named, with what is read)."""
+
+
 class IndexRangeMismatchError(BagError):
     """The sample topics of a bag do not cover the same range of sample indices."""
 
@@ -85,6 +105,10 @@ class ConflictingMetadataError(BagError):
     A bag holds one run: one plan and one controller. Identical re-publications are fine;
     a second, different message (a stray publisher) makes the recording ambiguous.
     """
+
+
+class MetadataFileMismatchError(ConflictingMetadataError):
+    """A ``--plan`` / ``--controller`` file differs from the plan or controller the bag carries."""
 
 
 class PlanMismatchError(BagError):

@@ -1,14 +1,17 @@
 """Identify the model set from recorded bags, offline (no ROS graph), and write the results.
 
 ``rcrid analyze BAG [BAG ...] [--output DIR] [--config FILE]`` reads each bag with
-:func:`rcrid_nodes.bag.read_bag`, runs :func:`rcrid_nodes.pipeline.identify` (the same
-function the identification node runs) and writes ``results.json``, ``results.npz``,
-``summary.txt`` and the plots with ``Results.save``. Progress goes to stderr as a bar; the
-summary to stdout. The results folder is replaced atomically (``Results.save``): an
-interrupted, refused or disk-full run leaves an earlier result there intact. Exit status
-0 on success, 1 when a bag or the pipeline fails (the error names the bag, topic or
-stage), 2 on bad arguments, 130 on Ctrl-C; with ``--strict`` 3 when the result carries
-warnings (the summary's WARNINGS say what and where).
+:func:`rcrid_nodes.bag.read_bag` (a bag recorded by another rig with ``--topic-map MAP``
+through :func:`rcrid_nodes.foreign_bag.read_foreign_bag`, with ``--plan`` / ``--controller``
+files where the bag carries none; docs/your_own_stage.md), runs
+:func:`rcrid_nodes.pipeline.identify` (the same function the identification node runs)
+and writes ``results.json``, ``results.npz``, ``summary.txt`` and the plots with
+``Results.save``. Progress goes to stderr as a bar; the summary to stdout. The results
+folder is replaced atomically (``Results.save``): an interrupted, refused or disk-full run
+leaves an earlier result there intact. Exit status 0 on success, 1 when a bag, the topic
+map or the pipeline fails (the error names the bag, topic or stage), 2 on bad arguments
+(a missing bag, map, plan or controller file), 130 on Ctrl-C; with ``--strict`` 3 when
+the result carries warnings (the summary's WARNINGS say what and where).
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Any, TextIO
+
+from rcrid_nodes.errors import TopicMapError
 
 #: Exit statuses (``EXIT_WARNINGS`` only with ``--strict``).
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_WARNINGS = 0, 1, 2, 3
@@ -32,6 +37,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, metavar="FILE",
                         help="pipeline configuration (YAML or JSON; default: built-in defaults)")
     parser.add_argument("--no-plots", action="store_true", help="write results.json/npz only")
+    parser.add_argument("--topic-map", default=None, metavar="FILE",
+                        help="read bags recorded by another rig (ros2 bag record): the YAML map "
+                             "of topics, types and fields of y, u, r1, r2, the sample time and "
+                             "how the sample index is recovered (docs/your_own_stage.md)")
+    parser.add_argument("--plan", default=None, metavar="FILE",
+                        help="with --topic-map: the plan the excitation ran, where the bag "
+                             "carries none (must equal the bag's if it does)")
+    parser.add_argument("--controller", default=None, metavar="FILE",
+                        help="with --topic-map: the controller that closed the loop (.json, "
+                             ".yaml, .npz), where the bag carries none")
     parser.add_argument("--allow-truncated", action="store_true",
                         help="analyse what a truncated / stopped bag holds (complete chunks; "
                              "experiments not fully recorded are left out)")
@@ -110,7 +125,9 @@ def load_config(path: str | Path) -> Any:
 
 def analyze(bags: list[str], output: str | Path, config_path: str | None = None,
             plots: bool = True, progress: Any = None,
-            allow_truncated: bool = False) -> tuple[Any, dict[str, Path]]:
+            allow_truncated: bool = False, topic_map: str | None = None,
+            plan_path: str | None = None,
+            controller_path: str | None = None) -> tuple[Any, dict[str, Path]]:
     """Read ``bags``, identify, save to ``output``: the command without argument parsing.
 
     Parameters
@@ -128,6 +145,11 @@ def analyze(bags: list[str], output: str | Path, config_path: str | None = None,
     allow_truncated : bool
         Use what a truncated or stopped bag holds (every complete chunk); experiments the
         samples do not fully cover are left out by the pipeline.
+    topic_map : str, optional
+        Topic map file: read the bags as recorded by another rig
+        (:func:`rcrid_nodes.foreign_bag.read_foreign_bag`).
+    plan_path, controller_path : str, optional
+        With ``topic_map``: plan and controller files, for bags that carry none.
 
     Returns
     -------
@@ -148,11 +170,31 @@ def analyze(bags: list[str], output: str | Path, config_path: str | None = None,
     from rcrid_nodes.pipeline import identify
 
     config = load_config(config_path) if config_path else None
+    if topic_map is None:
+        if plan_path or controller_path:
+            raise TopicMapError("--plan and --controller are for bags read through --topic-map; "
+                                "rcrid's own bags carry their plan and controller")
+
+        def read(bag: str) -> Any:
+            return read_bag(bag, allow_truncated=allow_truncated, planned_reference=True)
+    else:
+        from rcrid_nodes.controller import load_controller
+        from rcrid_nodes.foreign_bag import read_foreign_bag
+        from rcrid_nodes.plan import load_plan
+        from rcrid_nodes.topic_map import load_topic_map
+
+        tmap = load_topic_map(topic_map)
+        plan = load_plan(plan_path) if plan_path else None
+        controller = load_controller(controller_path) if controller_path else None
+
+        def read(bag: str) -> Any:
+            return read_foreign_bag(bag, tmap, plan=plan, controller=controller,
+                                    allow_truncated=allow_truncated, planned_reference=True)
     records = []
     for bag in bags:
         if progress:
             progress(f"reading {bag}", 0.0)
-        records.append(read_bag(bag, allow_truncated=allow_truncated, planned_reference=True))
+        records.append(read(bag))
         if progress:
             progress(f"read {bag} ({records[-1].n_samples} samples)", 0.0)
     results = identify(records, config, progress=progress)
@@ -168,11 +210,22 @@ def run(args: argparse.Namespace) -> int:
         if not Path(bag).exists():
             print(f"rcrid analyze: error: bag {bag}: no such file or directory", file=sys.stderr)
             return EXIT_USAGE
+    for option in ("topic_map", "plan", "controller"):
+        path = getattr(args, option)
+        if path is not None and not Path(path).is_file():
+            print(f"rcrid analyze: error: --{option.replace('_', '-')} {path}: no such file",
+                  file=sys.stderr)
+            return EXIT_USAGE
+    if (args.plan or args.controller) and not args.topic_map:
+        print("rcrid analyze: error: --plan and --controller need --topic-map (rcrid's own bags "
+              "carry their plan and controller)", file=sys.stderr)
+        return EXIT_USAGE
     output = Path(args.output) if args.output else Path("results") / Path(args.bags[0]).resolve().name
     bar = None if args.quiet else ProgressBar(sys.stderr)
     try:
         results, paths = analyze(args.bags, output, args.config, plots=not args.no_plots, progress=bar,
-                                 allow_truncated=args.allow_truncated)
+                                 allow_truncated=args.allow_truncated, topic_map=args.topic_map,
+                                 plan_path=args.plan, controller_path=args.controller)
     except (ValueError, OSError) as exc:  # BagError, PlanError, config and pipeline errors
         if bar:
             bar.close()

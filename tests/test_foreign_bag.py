@@ -1,0 +1,351 @@
+"""Bags recorded by another rig (``ros2 bag record``), read through a topic map (issue 11, item 3).
+
+A ros2_control-style rig is played by writing its bag with ``rosbags`` (not rcrid's
+writer): ``sensor_msgs/msg/JointState`` on ``/joint_states`` (joints ``gripper, stage_y,
+stage_x`` in that order: the extra joint ignored, the order fixed by ``select``), the
+effort commands as ``std_msgs/msg/Float64MultiArray`` on ``/effort_controller/commands``
+(no header: indexed by receive time), r1 as ``Float64MultiArray`` too, r2 not recorded
+(the plan gives it), header stamps on a wall clock with 1 us uniform jitter, receive times
+20..60 us later, the rig idling on after the plan's last sample; plan and controller as
+files. The truth is the same simulated data written by rcrid's own writer and read by
+``read_bag``: the records must be equal, and so the results of ``rcrid analyze``.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from conftest import simulated_record
+from test_identification_node import MINI_PLAN
+
+from rcrid_nodes.bag import read_bag, write_record
+from rcrid_nodes.controller import controller_to_json, save_controller
+from rcrid_nodes.errors import (
+    MetadataFileMismatchError,
+    MissingTopicError,
+    PlanMismatchError,
+    SampleIndexError,
+    StampJitterError,
+    TopicMapError,
+    UnsupportedBagError,
+    WrongMessageTypeError,
+)
+from rcrid_nodes.foreign_bag import read_foreign_bag
+from rcrid_nodes.plan import load_plan
+from rcrid_nodes.topic_map import load_topic_map, topic_map_from_dict
+
+RCRID = str(Path(sys.executable).parent / "rcrid")
+REPO = Path(__file__).resolve().parents[1]
+MAP_FILE = REPO / "examples" / "topic_maps" / "ros2_control_stage.yaml"
+#: Wall-clock time of sample 0 on the foreign rig [ns] (a real epoch time, 2026).
+T_START_NS = 1_781_000_000_123_456_789
+JOINTS = ["gripper", "stage_y", "stage_x"]
+IDLE_AFTER = 25  # samples the rig publishes after the plan's last sample
+
+
+@dataclass
+class Rig:
+    """How the foreign rig records (what the fixtures vary)."""
+
+    jitter_s: float = 1e-6          # uniform stamp jitter, +-
+    latency_s: tuple[float, float] = (20e-6, 60e-6)  # receive time after the stamp
+    storage: str = "mcap"
+    drop: tuple[str, int] | None = None       # (role, k) left out
+    duplicate: tuple[str, int] | None = None  # (role, k) written twice
+    r1: bool = True                 # record r1 on /rig/r1
+    idle_before: int = 0            # samples published before sample 0
+    latched: bool = False           # plan and controller on /experiment/plan, /controller/cexp
+
+
+def write_foreign_bag(path: Path, record, rig: Rig | None = None, seed: int = 11) -> Path:
+    """Write ``record`` as the ros2_control-style rig's ``ros2 bag record`` would, with rosbags."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    rig = Rig() if rig is None else rig
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    T = ts.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+    JointState, F64 = T["sensor_msgs/msg/JointState"], T["std_msgs/msg/Float64MultiArray"]
+    Layout = T["std_msgs/msg/MultiArrayLayout"]
+    ts_ns = record.plan.sample_time * 1e9
+    rng = np.random.default_rng(seed)
+    n = record.n_samples
+    y, u, r1 = np.asarray(record.y), np.asarray(record.u), np.asarray(record.r1)
+    rows = np.arange(-rig.idle_before, n + IDLE_AFTER)
+    at = np.clip(rows, 0, n - 1)  # idle: the loop holds its first / last values
+    stamp = T_START_NS + np.rint(rows * ts_ns + rng.uniform(-rig.jitter_s, rig.jitter_s, rows.size) * 1e9)
+    lat = rng.uniform(*rig.latency_s, (3, rows.size)) * 1e9
+    plugin = StoragePlugin.MCAP if rig.storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer(path, version=9, storage_plugin=plugin) as w:
+        conns = {
+            "y": w.add_connection("/joint_states", JointState.__msgtype__, typestore=ts),
+            "u": w.add_connection("/effort_controller/commands", F64.__msgtype__, typestore=ts),
+        }
+        if rig.r1:
+            conns["r1"] = w.add_connection("/rig/r1", F64.__msgtype__, typestore=ts)
+        if rig.latched:  # std_msgs/String with the JSON, as rcrid's rig publishes them
+            String = T["std_msgs/msg/String"]
+            for topic, text in (("/experiment/plan", record.plan.to_json()),
+                                ("/controller/cexp", controller_to_json(record.controller))):
+                c = w.add_connection(topic, String.__msgtype__, typestore=ts)
+                w.write(c, T_START_NS - 10**9, ts.serialize_cdr(String(data=text), String.__msgtype__))
+        for i, k in enumerate(rows.tolist()):
+            j = int(at[i])
+            sec, nsec = divmod(int(stamp[i]), 1_000_000_000)
+            pos = np.array([0.01, y[j, 1], y[j, 0]])  # gripper, stage_y, stage_x
+            msgs = {
+                "y": JointState(header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id=""),
+                                name=JOINTS, position=pos, velocity=np.zeros(3),
+                                effort=np.array([0.0, u[j, 1], u[j, 0]])),
+                "u": F64(layout=Layout(dim=[], data_offset=0), data=u[j].copy()),
+            }
+            if rig.r1:
+                msgs["r1"] = F64(layout=Layout(dim=[], data_offset=0),
+                                 data=(r1[j] if 0 <= k < n else np.zeros(2)).copy())
+            for m, (role, msg) in enumerate(msgs.items()):
+                if rig.drop == (role, k):
+                    continue
+                raw = ts.serialize_cdr(msg, conns[role].msgtype)
+                t = int(stamp[i] + lat[m, i])
+                w.write(conns[role], t, raw)
+                if rig.duplicate == (role, k):
+                    w.write(conns[role], t + 1000, raw)
+    return path
+
+
+@pytest.fixture(scope="module")
+def truth(tmp_path_factory: pytest.TempPathFactory):
+    """The simulated run, its plan and controller files, and rcrid's own bag of it."""
+    d = tmp_path_factory.mktemp("foreign")
+    plan_file = d / "plan.yaml"
+    plan_file.write_text(yaml.safe_dump(MINI_PLAN))
+    record = simulated_record(load_plan(plan_file))
+    controller_file = d / "cexp.json"
+    save_controller(record.controller, controller_file)
+    own = write_record(d / "own", record)
+    return d, record, plan_file, controller_file, own
+
+
+def _read(bag: Path, truth, **kw):
+    _d, _record, plan_file, controller_file, _own = truth
+    from rcrid_nodes.controller import load_controller
+
+    return read_foreign_bag(bag, load_topic_map(MAP_FILE), plan=load_plan(plan_file),
+                            controller=load_controller(controller_file), **kw)
+
+
+def _assert_same_record(a, b) -> None:
+    assert a.plan.to_json() == b.plan.to_json()
+    assert controller_to_json(a.controller) == controller_to_json(b.controller)
+    np.testing.assert_array_equal(a.k, b.k)
+    for name in ("y", "u", "r1", "r2"):
+        x, z = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
+        assert x.shape == z.shape == (a.n_samples, 2), name
+        np.testing.assert_array_equal(x, z, err_msg=name)  # bit-identical: float64 throughout
+
+
+def test_foreign_record_equals_rcrids_own(truth, tmp_path: Path) -> None:
+    d, record, *_ , own = truth
+    bag = write_foreign_bag(tmp_path / "foreign", record)
+    got = _read(bag, truth)
+    assert got.n_samples == record.n_samples == 9000  # the idle samples after the plan left out
+    _assert_same_record(got, read_bag(own))
+    _assert_same_record(got, record)
+    # planned_reference: r1 / r2 served from the plan, y / u the same
+    lazy = _read(bag, truth, planned_reference=True)
+    np.testing.assert_array_equal(np.asarray(lazy.r2), np.asarray(record.r2))
+    np.testing.assert_array_equal(lazy.y, record.y)
+
+
+def test_sqlite3_storage_is_read(truth, tmp_path: Path) -> None:
+    _d, record, *_ = truth
+    bag = write_foreign_bag(tmp_path / "sq", record, Rig(storage="sqlite3"))
+    assert list(bag.glob("*.db3")), "rosbags wrote no sqlite3 file"
+    _assert_same_record(_read(bag, truth), record)
+
+
+def test_idle_before_sample_zero_needs_t0(truth, tmp_path: Path) -> None:
+    """Messages before sample 0: left out when t0 is given; with t0 = first, the recorded r1 shows
+    the shift (the idle samples taken for the plan's first ones)."""
+    _d, record, plan_file, controller_file, _own = truth
+    bag = write_foreign_bag(tmp_path / "early", record, Rig(idle_before=40))
+    with pytest.raises(PlanMismatchError, match=r"/rig/r1 \(r1\).*sample index 0 is \[0.0, 0.0\]"):
+        _read(bag, truth)
+    doc = yaml.safe_load(MAP_FILE.read_text())
+    t0_stamp = T_START_NS / 1e9
+    doc["index"]["t0"] = t0_stamp
+    doc["roles"]["u"]["index"]["t0"] = t0_stamp + 40e-6  # receive times: ~20..60 us later
+    doc["roles"]["r1"]["index"]["t0"] = t0_stamp + 40e-6
+    from rcrid_nodes.controller import load_controller
+
+    got = read_foreign_bag(bag, topic_map_from_dict(doc), plan=load_plan(plan_file),
+                           controller=load_controller(controller_file))
+    _assert_same_record(got, record)
+
+
+@pytest.mark.parametrize(("rig", "error", "words"), [
+    (Rig(jitter_s=150e-6), StampJitterError, ["/joint_states (y)", "tolerance is 0.25 Ts"]),
+    (Rig(drop=("u", 4321)), SampleIndexError, ["/effort_controller/commands (u)", "gap",
+                                               "sample index 4321 missing"]),
+    (Rig(duplicate=("y", 777)), SampleIndexError, ["/joint_states (y)", "duplicate of sample index 777"]),
+], ids=["jitter", "gap", "duplicate"])
+def test_clock_faults_are_named(truth, tmp_path: Path, rig: Rig, error, words) -> None:
+    _d, record, *_ = truth
+    bag = write_foreign_bag(tmp_path / "bad", record, rig)
+    with pytest.raises(error) as info:
+        _read(bag, truth)
+    for w in words:
+        assert w in str(info.value), str(info.value)
+
+
+def test_recorded_reference_must_be_the_plans(truth, tmp_path: Path) -> None:
+    _d, record, *_ = truth
+    from rcrid_nodes.bag import ExperimentRecord
+
+    r1 = np.array(record.r1)
+    r1[5000, 1] += 1e-3  # the rig ran another excitation at one sample
+    other = ExperimentRecord(plan=record.plan, controller=record.controller, k=record.k, y=record.y,
+                             u=record.u, r1=r1, r2=record.r2, source="x")
+    bag = write_foreign_bag(tmp_path / "r1", other)
+    with pytest.raises(PlanMismatchError, match=r"/rig/r1 \(r1\).*sample index 5000"):
+        _read(bag, truth)
+
+
+def test_plan_and_controller_from_the_bag_must_match_the_files(truth, tmp_path: Path) -> None:
+    """A bag carrying the plan / controller topics: used without files; a differing file refused."""
+    from rcrid_nodes.controller import cexp, load_controller
+
+    _d, record, plan_file, controller_file, _own = truth
+    meta = write_foreign_bag(tmp_path / "meta", record, Rig(latched=True))
+    bag = write_foreign_bag(tmp_path / "plain", record)
+    doc = yaml.safe_load(MAP_FILE.read_text())
+    doc |= {"plan_topic": "/experiment/plan", "controller_topic": "/controller/cexp"}
+    tmap = topic_map_from_dict(doc)
+    _assert_same_record(read_foreign_bag(meta, tmap), record)  # no files needed
+    _assert_same_record(read_foreign_bag(meta, tmap, plan=load_plan(plan_file),
+                                         controller=load_controller(controller_file)), record)
+    with pytest.raises(MetadataFileMismatchError, match=r"controller file differs.*/controller/cexp"):
+        read_foreign_bag(meta, tmap, controller=cexp(bandwidth_hz=30.0))
+    with pytest.raises(MissingTopicError, match=r"no plan.*--plan FILE"):
+        read_foreign_bag(bag, tmap)  # the map names the topics, the bag has none: files needed
+
+
+def test_map_that_does_not_fit_the_bag(truth, tmp_path: Path) -> None:
+    _d, record, *_ = truth
+    bag = write_foreign_bag(tmp_path / "fit", record)
+    doc = yaml.safe_load(MAP_FILE.read_text())
+
+    def read(change):
+        d = yaml.safe_load(yaml.safe_dump(doc))
+        change(d)
+        return _read_with(bag, truth, topic_map_from_dict(d))
+
+    with pytest.raises(MissingTopicError, match=r"/stage/y .*role y.*the bag has /effort_controller"):
+        read(lambda d: d["roles"]["y"].update(topic="/stage/y"))
+    with pytest.raises(WrongMessageTypeError, match=r"/joint_states has type sensor_msgs/msg/JointState"):
+        read(lambda d: d["roles"]["y"].update(type="geometry_msgs/msg/PointStamped"))
+    with pytest.raises(TopicMapError, match=r"select names \['stage_z'].*'gripper', 'stage_y', 'stage_x'"):
+        read(lambda d: d["roles"]["y"].update(select=["stage_x", "stage_z"]))
+    with pytest.raises(TopicMapError, match=r"gives 3 channels, the plan has 2 axes; choose them"):
+        read(lambda d: d["roles"]["y"].pop("select"))
+    with pytest.raises(TopicMapError, match=r"no header.stamp; use index"):
+        read(lambda d: d["roles"]["u"].pop("index"))
+    with pytest.raises(TopicMapError, match=r"field posit cannot be read"):
+        read(lambda d: d["roles"]["y"].update(field="posit"))
+    with pytest.raises(TopicMapError, match=r"sample_time 0.0005 s, but the plan has 0.0004 s"):
+        read(lambda d: d.update(sample_time=0.0005))
+
+
+def _read_with(bag, truth, tmap):
+    from rcrid_nodes.controller import load_controller
+
+    _d, _record, plan_file, controller_file, _own = truth
+    return read_foreign_bag(bag, tmap, plan=load_plan(plan_file), controller=load_controller(controller_file))
+
+
+def test_unsupported_storage_is_refused(tmp_path: Path) -> None:
+    bag = tmp_path / "odd"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": {
+        "version": 9, "storage_identifier": "hdf5", "relative_file_paths": ["odd_0.h5"]}}))
+    with pytest.raises(UnsupportedBagError, match=r"storage 'hdf5' cannot be read.*mcap and sqlite3"):
+        read_foreign_bag(bag, load_topic_map(MAP_FILE))
+    ros1 = tmp_path / "old.bag"
+    ros1.write_bytes(b"#ROSBAG V2.0\n")
+    with pytest.raises(UnsupportedBagError, match=r"ROS 1 bag"):
+        read_foreign_bag(ros1, load_topic_map(MAP_FILE))
+
+
+# --------------------------------------------------------------------------------------
+# rcrid analyze: results equal those of rcrid's own bag; exit statuses of the faults
+# --------------------------------------------------------------------------------------
+
+
+def _analyze(*args: str | Path, timeout: float = 600) -> subprocess.Popen:
+    return subprocess.Popen([RCRID, "analyze", *map(str, args), "--no-plots", "--quiet"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _numbers(summary: dict) -> dict:
+    """The summary without what differs between two runs of the same data: time taken."""
+    out = {}
+    for key, value in summary.items():
+        if key in ("timings", "time_total", "wall_time"):
+            continue
+        out[key] = _numbers(value) if isinstance(value, dict) else value
+    return out
+
+
+def test_analyze_results_equal_those_of_rcrids_own_bag(truth, tmp_path: Path) -> None:
+    d, record, plan_file, controller_file, own = truth
+    bag = write_foreign_bag(tmp_path / "own", record)  # same name: the summary names groups by bag
+    runs = {
+        "own": _analyze(own, "--output", tmp_path / "r_own"),
+        "foreign": _analyze(bag, "--topic-map", MAP_FILE, "--plan", plan_file, "--controller",
+                            controller_file, "--output", tmp_path / "r_foreign"),
+    }
+    for name, p in runs.items():
+        _out, err = p.communicate(timeout=600)
+        assert p.returncode == 0, f"{name}: {err}"
+    a = json.loads((tmp_path / "r_own" / "results.json").read_text())["summary"]
+    b = json.loads((tmp_path / "r_foreign" / "results.json").read_text())["summary"]
+    assert a.pop("sources") == [str(own)] and b.pop("sources") == [str(bag)]
+    assert _numbers(a) == _numbers(b)  # every number, exactly
+    assert 0 < a["gamma"] < a["J_bound"] < np.inf and a["order"] == 8
+    with np.load(tmp_path / "r_own" / "results.npz") as x, \
+            np.load(tmp_path / "r_foreign" / "results.npz") as y:
+        assert sorted(x.files) == sorted(y.files) and "f_grid" in x.files
+        for name in x.files:
+            np.testing.assert_array_equal(x[name], y[name], err_msg=name)
+
+
+def test_analyze_exit_status_of_foreign_faults(truth, tmp_path: Path) -> None:
+    _d, record, plan_file, controller_file, _own = truth
+    cases = {
+        "jitter": (Rig(jitter_s=150e-6), "StampJitterError"),
+        "gap": (Rig(drop=("y", 4000)), "SampleIndexError"),
+        "duplicate": (Rig(duplicate=("u", 10)), "SampleIndexError"),
+    }
+    runs = {}
+    for name, (rig, _cls) in cases.items():
+        bag = write_foreign_bag(tmp_path / name, record, rig)
+        runs[name] = _analyze(bag, "--topic-map", MAP_FILE, "--plan", plan_file, "--controller",
+                              controller_file, "--output", tmp_path / f"r_{name}")
+    for name, p in runs.items():
+        _out, err = p.communicate(timeout=120)
+        assert p.returncode == 1, f"{name}: {err}"
+        assert f"error: {cases[name][1]}: {tmp_path / name}" in err, err
+        assert not (tmp_path / f"r_{name}").exists()
+    # usage errors: a missing map file; --plan without --topic-map
+    p = _analyze(tmp_path / "jitter", "--topic-map", tmp_path / "nomap.yaml")
+    assert p.wait(timeout=60) == 2 and "--topic-map" in p.stderr.read()
+    p = _analyze(tmp_path / "jitter", "--plan", plan_file)
+    assert p.wait(timeout=60) == 2 and "need --topic-map" in p.stderr.read()
