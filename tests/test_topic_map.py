@@ -57,7 +57,7 @@ def test_the_forms_of_field_select_and_index() -> None:
                        "select": [1, 0], "index": "log_time"}
     d["roles"]["r1"] = {"topic": "/r1", "type": "geometry_msgs/msg/Vector3Stamped",
                         "field": ["vector.x", "vector.y"],
-                        "index": {"method": "counter", "field": "header.frame_id"}}
+                        "index": {"method": "counter", "field": "layout.data_offset"}}
     d["roles"]["r2"] = {"topic": "/r2", "type": "std_msgs/msg/Float64MultiArray", "field": "data",
                         "index": {"method": "counter", "field": "data[2]", "start": 100}}
     d["index"] = {"method": "stamp", "tolerance": 0.1, "t0": 12.5}
@@ -65,7 +65,7 @@ def test_the_forms_of_field_select_and_index() -> None:
     tmap = topic_map_from_dict(d)
     u, r1, r2 = tmap.roles["u"], tmap.roles["r1"], tmap.roles["r2"]
     assert u.select == (1, 0) and u.index == IndexSpec("log_time", DEFAULT_LOG_TIME_TOLERANCE, None)
-    assert r1.fields == ("vector.x", "vector.y") and r1.index == IndexSpec("counter", field="header.frame_id")
+    assert r1.fields == ("vector.x", "vector.y") and r1.index == IndexSpec("counter", field="layout.data_offset")
     assert r2.index.start == 100 and r2.index.field == "data[2]"
     assert tmap.roles["y"].index == IndexSpec("stamp", 0.1, 12.5)
     assert tmap.plan_topic == "/experiment/plan" and tmap.controller_topic is None

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from rcrid_nodes.bag import (
+    PLAN_TOPIC,
     STRING,
     ExperimentRecord,
     PlannedExcitation,
@@ -411,8 +412,11 @@ def read_foreign_bag(
         if role in signals:
             why = excitation.mismatch(label, topic, 0, signals[role])
             if why:
-                raise PlanMismatchError(why.replace(topic, f"{names[role]} ({topic} of the plan)"))
-    _check_steady_state(label, plan, {"/stage/y": signals["y"], "/stage/u": signals["u"]}, n)
+                raise PlanMismatchError(_in_map_terms(why, names))
+    try:
+        _check_steady_state(label, plan, {"/stage/y": signals["y"], "/stage/u": signals["u"]}, n)
+    except PlanMismatchError as exc:
+        raise type(exc)(_in_map_terms(str(exc), names)) from None
     fields: dict[str, Any] = {"y": signals["y"], "u": signals["u"]}
     for role, topic in _REFERENCE_TOPIC.items():
         planned = PlannedSignal(excitation, topic, n)
@@ -423,6 +427,15 @@ def read_foreign_bag(
     k = np.arange(n, dtype=np.int64)
     k.flags.writeable = False
     return ExperimentRecord(plan=plan, controller=controller, k=k, source=str(label), **fields)
+
+
+def _in_map_terms(text: str, names: dict[str, str]) -> str:
+    """A contract message of :mod:`rcrid_nodes.bag` with the bag's topics instead of rcrid's."""
+    text = text.replace(f"the plan on {PLAN_TOPIC}", "the plan")
+    for role, topic in {"y": "/stage/y", "u": "/stage/u", **_REFERENCE_TOPIC}.items():
+        if role in names:
+            text = text.replace(topic, names[role])
+    return text
 
 
 def _no_roles(tmap: TopicMap) -> TopicMap:
