@@ -65,7 +65,8 @@ def test_the_forms_of_field_select_and_index() -> None:
     tmap = topic_map_from_dict(d)
     u, r1, r2 = tmap.roles["u"], tmap.roles["r1"], tmap.roles["r2"]
     assert u.select == (1, 0) and u.index == IndexSpec("log_time", DEFAULT_LOG_TIME_TOLERANCE, None)
-    assert r1.fields == ("vector.x", "vector.y") and r1.index == IndexSpec("counter", field="layout.data_offset")
+    assert r1.fields == ("vector.x", "vector.y")
+    assert r1.index == IndexSpec("counter", field="layout.data_offset")
     assert r2.index.start == 100 and r2.index.field == "data[2]"
     assert tmap.roles["y"].index == IndexSpec("stamp", 0.1, 12.5)
     assert tmap.plan_topic == "/experiment/plan" and tmap.controller_topic is None
