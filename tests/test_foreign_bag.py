@@ -191,6 +191,56 @@ def test_idle_before_sample_zero_needs_t0(truth, tmp_path: Path) -> None:
     _assert_same_record(got, record)
 
 
+def test_other_message_forms_and_a_counter(truth, tmp_path: Path) -> None:
+    """y as PointStamped ``point.{x,y}`` on stamps with a given t0; u as Float64MultiArray with
+    the axes swapped (``select: [1, 0]``) indexed by a counter in ``layout.data_offset``
+    starting at 1000; r2 recorded as Vector3Stamped ``vector.{x,y}``; r1 from the plan."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from rcrid_nodes.controller import load_controller
+
+    _d, record, plan_file, controller_file, _own = truth
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    T = ts.types
+    Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
+    Point, PointStamped = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/PointStamped"]
+    Vector3, Vector3Stamped = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Vector3Stamped"]
+    F64, Layout = T["std_msgs/msg/Float64MultiArray"], T["std_msgs/msg/MultiArrayLayout"]
+    y, u, r2 = np.asarray(record.y), np.asarray(record.u), np.asarray(record.r2)
+    rng = np.random.default_rng(5)
+    t0 = 50_000_000_000  # 50 s on the rig's clock; 10 samples before it are left out
+    bag = tmp_path / "forms"
+    with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        cy = w.add_connection("/stage/position", PointStamped.__msgtype__, typestore=ts)
+        cu = w.add_connection("/stage/force", F64.__msgtype__, typestore=ts)
+        cr = w.add_connection("/stage/r2", Vector3Stamped.__msgtype__, typestore=ts)
+        for k in range(-10, record.n_samples):
+            j = max(k, 0)
+            t = t0 + int(k * 400_000 + rng.uniform(-80_000, 80_000))  # 0.2 Ts jitter
+            hdr = Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id="stage")
+            w.write(cy, t + 5000, ts.serialize_cdr(
+                PointStamped(header=hdr, point=Point(x=y[j, 0], y=y[j, 1], z=0.0)), cy.msgtype))
+            if k >= 0:  # the counter starts with the experiment
+                w.write(cu, t + 7000, ts.serialize_cdr(
+                    F64(layout=Layout(dim=[], data_offset=1000 + k), data=u[k, ::-1].copy()), cu.msgtype))
+            w.write(cr, t + 9000, ts.serialize_cdr(
+                Vector3Stamped(header=hdr, vector=Vector3(x=r2[j, 0], y=r2[j, 1], z=0.0)), cr.msgtype))
+    tmap = topic_map_from_dict({
+        "sample_time": 4e-4,
+        "index": {"method": "stamp", "t0": t0 / 1e9},
+        "roles": {
+            "y": {"topic": "/stage/position", "type": "geometry_msgs/PointStamped", "field": "point.{x,y}"},
+            "u": {"topic": "/stage/force", "type": "std_msgs/Float64MultiArray", "field": "data",
+                  "select": [1, 0], "index": {"method": "counter", "field": "layout.data_offset",
+                                              "start": 1000}},
+            "r2": {"topic": "/stage/r2", "type": "geometry_msgs/msg/Vector3Stamped", "field": "vector.{x,y}"},
+        },
+    })
+    got = read_foreign_bag(bag, tmap, plan=load_plan(plan_file), controller=load_controller(controller_file))
+    _assert_same_record(got, record)
+
+
 @pytest.mark.parametrize(("rig", "error", "words"), [
     (Rig(jitter_s=150e-6), StampJitterError, ["/joint_states (y)", "tolerance is 0.25 Ts"]),
     (Rig(drop=("u", 4321)), SampleIndexError, ["/effort_controller/commands (u)", "gap",
