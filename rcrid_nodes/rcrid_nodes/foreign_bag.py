@@ -222,6 +222,8 @@ def _read_messages(
         roles_of.setdefault(spec.topic, []).append((name, _Extractor(label, spec, n_axes)))
     samples = {name: _Samples([], []) for name in tmap.roles}
     wanted = [c for cs in conns.values() for c in cs]
+    if not wanted:  # (rosbags reads every connection when given none)
+        return samples, latched
     try:
         for conn, log_time, raw in reader.messages(connections=wanted):
             if conn.topic in latched:
