@@ -43,7 +43,10 @@ from rcrid_nodes.topic_map import load_topic_map, topic_map_from_dict
 
 RCRID = str(Path(sys.executable).parent / "rcrid")
 REPO = Path(__file__).resolve().parents[1]
-MAP_FILE = REPO / "examples" / "topic_maps" / "ros2_control_stage.yaml"
+EXAMPLE_MAP = REPO / "examples" / "topic_maps" / "ros2_control_stage.yaml"
+#: Sample time of the foreign rig [s].
+SAMPLE_TIME = 4e-4
+PLAN = dict(MINI_PLAN, sample_time=SAMPLE_TIME)
 #: Wall-clock time of sample 0 on the foreign rig [ns] (a real epoch time, 2026).
 T_START_NS = 1_781_000_000_123_456_789
 JOINTS = ["gripper", "stage_y", "stage_x"]
@@ -126,19 +129,25 @@ def truth(tmp_path_factory: pytest.TempPathFactory):
     """The simulated run, its plan and controller files, and rcrid's own bag of it."""
     d = tmp_path_factory.mktemp("foreign")
     plan_file = d / "plan.yaml"
-    plan_file.write_text(yaml.safe_dump(MINI_PLAN))
+    plan_file.write_text(yaml.safe_dump(PLAN))
     record = simulated_record(load_plan(plan_file))
+    doc = yaml.safe_load(EXAMPLE_MAP.read_text())  # the example map, at the rig's rate
+    (d / "map.yaml").write_text(yaml.safe_dump(dict(doc, sample_time=SAMPLE_TIME)))
     controller_file = d / "cexp.json"
     save_controller(record.controller, controller_file)
     own = write_record(d / "own", record)
     return d, record, plan_file, controller_file, own
 
 
+def _map_file(truth) -> Path:
+    return truth[0] / "map.yaml"
+
+
 def _read(bag: Path, truth, **kw):
     _d, _record, plan_file, controller_file, _own = truth
     from rcrid_nodes.controller import load_controller
 
-    return read_foreign_bag(bag, load_topic_map(MAP_FILE), plan=load_plan(plan_file),
+    return read_foreign_bag(bag, load_topic_map(_map_file(truth)), plan=load_plan(plan_file),
                             controller=load_controller(controller_file), **kw)
 
 
@@ -179,7 +188,7 @@ def test_idle_before_sample_zero_needs_t0(truth, tmp_path: Path) -> None:
     bag = write_foreign_bag(tmp_path / "early", record, Rig(idle_before=40))
     with pytest.raises(PlanMismatchError, match=r"/rig/r1 \(r1\).*sample index 0 is \[0.0, 0.0\]"):
         _read(bag, truth)
-    doc = yaml.safe_load(MAP_FILE.read_text())
+    doc = yaml.safe_load(_map_file(truth).read_text())
     t0_stamp = T_START_NS / 1e9
     doc["index"]["t0"] = t0_stamp
     doc["roles"]["u"]["index"]["t0"] = t0_stamp + 40e-6  # receive times: ~20..60 us later
@@ -217,7 +226,7 @@ def test_other_message_forms_and_a_counter(truth, tmp_path: Path) -> None:
         cr = w.add_connection("/stage/r2", Vector3Stamped.__msgtype__, typestore=ts)
         for k in range(-10, record.n_samples):
             j = max(k, 0)
-            t = t0 + int(k * 400_000 + rng.uniform(-80_000, 80_000))  # 0.2 Ts jitter
+            t = t0 + int(k * SAMPLE_TIME * 1e9 + rng.uniform(-0.2, 0.2) * SAMPLE_TIME * 1e9)
             hdr = Header(stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id="stage")
             w.write(cy, t + 5000, ts.serialize_cdr(
                 PointStamped(header=hdr, point=Point(x=y[j, 0], y=y[j, 1], z=0.0)), cy.msgtype))
@@ -227,7 +236,7 @@ def test_other_message_forms_and_a_counter(truth, tmp_path: Path) -> None:
             w.write(cr, t + 9000, ts.serialize_cdr(
                 Vector3Stamped(header=hdr, vector=Vector3(x=r2[j, 0], y=r2[j, 1], z=0.0)), cr.msgtype))
     tmap = topic_map_from_dict({
-        "sample_time": 4e-4,
+        "sample_time": SAMPLE_TIME,
         "index": {"method": "stamp", "t0": t0 / 1e9},
         "roles": {
             "y": {"topic": "/stage/position", "type": "geometry_msgs/PointStamped", "field": "point.{x,y}"},
@@ -276,7 +285,7 @@ def test_plan_and_controller_from_the_bag_must_match_the_files(truth, tmp_path: 
     _d, record, plan_file, controller_file, _own = truth
     meta = write_foreign_bag(tmp_path / "meta", record, Rig(latched=True))
     bag = write_foreign_bag(tmp_path / "plain", record)
-    doc = yaml.safe_load(MAP_FILE.read_text())
+    doc = yaml.safe_load(_map_file(truth).read_text())
     doc |= {"plan_topic": "/experiment/plan", "controller_topic": "/controller/cexp"}
     tmap = topic_map_from_dict(doc)
     _assert_same_record(read_foreign_bag(meta, tmap), record)  # no files needed
@@ -291,7 +300,7 @@ def test_plan_and_controller_from_the_bag_must_match_the_files(truth, tmp_path: 
 def test_map_that_does_not_fit_the_bag(truth, tmp_path: Path) -> None:
     _d, record, *_ = truth
     bag = write_foreign_bag(tmp_path / "fit", record)
-    doc = yaml.safe_load(MAP_FILE.read_text())
+    doc = yaml.safe_load(_map_file(truth).read_text())
 
     def read(change):
         d = yaml.safe_load(yaml.safe_dump(doc))
@@ -310,7 +319,7 @@ def test_map_that_does_not_fit_the_bag(truth, tmp_path: Path) -> None:
         read(lambda d: d["roles"]["u"].pop("index"))
     with pytest.raises(TopicMapError, match=r"field posit cannot be read"):
         read(lambda d: d["roles"]["y"].update(field="posit"))
-    with pytest.raises(TopicMapError, match=r"sample_time 0.0005 s, but the plan has 0.0004 s"):
+    with pytest.raises(TopicMapError, match=rf"sample_time 0.0005 s, but the plan has {SAMPLE_TIME:g} s"):
         read(lambda d: d.update(sample_time=0.0005))
 
 
@@ -327,11 +336,11 @@ def test_unsupported_storage_is_refused(tmp_path: Path) -> None:
     (bag / "metadata.yaml").write_text(yaml.safe_dump({"rosbag2_bagfile_information": {
         "version": 9, "storage_identifier": "hdf5", "relative_file_paths": ["odd_0.h5"]}}))
     with pytest.raises(UnsupportedBagError, match=r"storage 'hdf5' cannot be read.*mcap and sqlite3"):
-        read_foreign_bag(bag, load_topic_map(MAP_FILE))
+        read_foreign_bag(bag, load_topic_map(EXAMPLE_MAP))
     ros1 = tmp_path / "old.bag"
     ros1.write_bytes(b"#ROSBAG V2.0\n")
     with pytest.raises(UnsupportedBagError, match=r"ROS 1 bag"):
-        read_foreign_bag(ros1, load_topic_map(MAP_FILE))
+        read_foreign_bag(ros1, load_topic_map(EXAMPLE_MAP))
 
 
 # --------------------------------------------------------------------------------------
@@ -359,7 +368,7 @@ def test_analyze_results_equal_those_of_rcrids_own_bag(truth, tmp_path: Path) ->
     bag = write_foreign_bag(tmp_path / "own", record)  # same name: the summary names groups by bag
     runs = {
         "own": _analyze(own, "--output", tmp_path / "r_own"),
-        "foreign": _analyze(bag, "--topic-map", MAP_FILE, "--plan", plan_file, "--controller",
+        "foreign": _analyze(bag, "--topic-map", _map_file(truth), "--plan", plan_file, "--controller",
                             controller_file, "--output", tmp_path / "r_foreign"),
     }
     for name, p in runs.items():
@@ -387,7 +396,7 @@ def test_analyze_exit_status_of_foreign_faults(truth, tmp_path: Path) -> None:
     runs = {}
     for name, (rig, _cls) in cases.items():
         bag = write_foreign_bag(tmp_path / name, record, rig)
-        runs[name] = _analyze(bag, "--topic-map", MAP_FILE, "--plan", plan_file, "--controller",
+        runs[name] = _analyze(bag, "--topic-map", _map_file(truth), "--plan", plan_file, "--controller",
                               controller_file, "--output", tmp_path / f"r_{name}")
     for name, p in runs.items():
         _out, err = p.communicate(timeout=120)
