@@ -285,16 +285,19 @@ def test_plan_and_controller_from_the_bag_must_match_the_files(truth, tmp_path: 
     _d, record, plan_file, controller_file, _own = truth
     meta = write_foreign_bag(tmp_path / "meta", record, Rig(latched=True))
     bag = write_foreign_bag(tmp_path / "plain", record)
-    doc = yaml.safe_load(_map_file(truth).read_text())
-    doc |= {"plan_topic": "/experiment/plan", "controller_topic": "/controller/cexp"}
-    tmap = topic_map_from_dict(doc)
+    tmap = load_topic_map(_map_file(truth))  # rcrid's topic names: the default
+    assert (tmap.plan_topic, tmap.controller_topic) == ("/experiment/plan", "/controller/cexp")
     _assert_same_record(read_foreign_bag(meta, tmap), record)  # no files needed
     _assert_same_record(read_foreign_bag(meta, tmap, plan=load_plan(plan_file),
                                          controller=load_controller(controller_file)), record)
     with pytest.raises(MetadataFileMismatchError, match=r"controller file differs.*/controller/cexp"):
         read_foreign_bag(meta, tmap, controller=cexp(bandwidth_hz=30.0))
-    with pytest.raises(MissingTopicError, match=r"no plan.*--plan FILE"):
-        read_foreign_bag(bag, tmap)  # the map names the topics, the bag has none: files needed
+    with pytest.raises(MissingTopicError, match=r"no plan: the bag has no message on /experiment/plan; "
+                                                 r"give it as a file \(--plan FILE\)"):
+        read_foreign_bag(bag, tmap)  # the bag has no plan: a file is needed
+    doc = yaml.safe_load(_map_file(truth).read_text()) | {"plan_topic": None}
+    with pytest.raises(MissingTopicError, match=r"no plan: the topic map sets plan_topic: null"):
+        read_foreign_bag(meta, topic_map_from_dict(doc))  # told not to look at the bag's
 
 
 def test_map_that_does_not_fit_the_bag(truth, tmp_path: Path) -> None:

@@ -51,7 +51,7 @@ def test_the_forms_of_field_select_and_index() -> None:
     # the top-level index is every role's default, with its documented defaults
     assert y.index == u.index == IndexSpec("stamp", DEFAULT_STAMP_TOLERANCE, None)
     assert DEFAULT_STAMP_TOLERANCE == 0.25
-    assert tmap.topics == ("/stage/position", "/joint_states")
+    assert tmap.topics == ("/stage/position", "/joint_states", "/experiment/plan", "/controller/cexp")
     d = _base()
     d["roles"]["u"] = {"topic": "/cmd", "type": "std_msgs/msg/Float64MultiArray", "field": "data",
                        "select": [1, 0], "index": "log_time"}
@@ -61,7 +61,8 @@ def test_the_forms_of_field_select_and_index() -> None:
     d["roles"]["r2"] = {"topic": "/r2", "type": "std_msgs/msg/Float64MultiArray", "field": "data",
                         "index": {"method": "counter", "field": "data[2]", "start": 100}}
     d["index"] = {"method": "stamp", "tolerance": 0.1, "t0": 12.5}
-    d["plan_topic"] = "/experiment/plan"
+    d["plan_topic"] = "/rig/plan"
+    d["controller_topic"] = None
     tmap = topic_map_from_dict(d)
     u, r1, r2 = tmap.roles["u"], tmap.roles["r1"], tmap.roles["r2"]
     assert u.select == (1, 0) and u.index == IndexSpec("log_time", DEFAULT_LOG_TIME_TOLERANCE, None)
@@ -69,8 +70,8 @@ def test_the_forms_of_field_select_and_index() -> None:
     assert r1.index == IndexSpec("counter", field="layout.data_offset")
     assert r2.index.start == 100 and r2.index.field == "data[2]"
     assert tmap.roles["y"].index == IndexSpec("stamp", 0.1, 12.5)
-    assert tmap.plan_topic == "/experiment/plan" and tmap.controller_topic is None
-    assert tmap.topics[-1] == "/experiment/plan"
+    assert tmap.plan_topic == "/rig/plan" and tmap.controller_topic is None
+    assert tmap.topics[-1] == "/rig/plan"
 
 
 def _set(path: str, value):

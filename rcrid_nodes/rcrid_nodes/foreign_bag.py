@@ -310,8 +310,8 @@ def _metadata(label: Path, what: str, topic: str | None, latched: dict[str, list
         in_bag = _parse(label, what, _latched_text(label, {topic: (STRING, latched[topic])}, topic))
     if in_bag is None and given is None:
         option = "--plan" if what == "plan" else "--controller"
-        where = (f"topic {topic} (in the topic map) has no message" if topic
-                 else "the topic map names no " + f"{what}_topic")
+        where = (f"the bag has no message on {topic}" if topic
+                 else f"the topic map sets {what}_topic: null")
         raise MissingTopicError(f"{label}: no {what}: {where}; give it as a file ({option} FILE)")
     if in_bag is None or given is None:
         return given if in_bag is None else in_bag

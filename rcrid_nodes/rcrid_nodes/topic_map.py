@@ -14,8 +14,8 @@ format, with a worked example, is in ``docs/your_own_stage.md`` (README, "Your o
           select: [stage_x, stage_y]}
       u: {topic: /effort_controller/commands, type: std_msgs/msg/Float64MultiArray,
           field: data, index: {method: log_time}}
-    plan_topic: /experiment/plan        # optional: std_msgs/String with the plan's JSON
-    controller_topic: /controller/cexp  # optional: std_msgs/String with the controller's JSON
+    plan_topic: /experiment/plan        # std_msgs/String with the plan's JSON (the default)
+    controller_topic: /controller/cexp  # std_msgs/String with the controller's JSON (default)
 
 :mod:`rcrid_nodes.foreign_bag` reads a bag through a map. This module only parses and
 validates the map; nothing in it depends on the bag.
@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rcrid_nodes.bag import CONTROLLER_TOPIC, PLAN_TOPIC
 from rcrid_nodes.config_io import load_yaml_file, parse_yaml_text, short_repr
 from rcrid_nodes.errors import TopicMapError
 
@@ -143,7 +144,9 @@ class TopicMap:
     roles : dict of str to RoleSpec
         ``y`` and ``u``, and ``r1`` / ``r2`` when recorded.
     plan_topic, controller_topic : str or None
-        ``std_msgs/msg/String`` topics with the plan's / controller's JSON, if the bag has them.
+        ``std_msgs/msg/String`` topics with the plan's / controller's JSON, used when the
+        bag has them; default rcrid's ``/experiment/plan`` and ``/controller/cexp``,
+        ``None`` (``null`` in the file) not to look for them.
     source : str
         Where the map came from, for messages.
 
@@ -151,8 +154,8 @@ class TopicMap:
 
     sample_time: float
     roles: dict[str, RoleSpec]
-    plan_topic: str | None = None
-    controller_topic: str | None = None
+    plan_topic: str | None = PLAN_TOPIC
+    controller_topic: str | None = CONTROLLER_TOPIC
     source: str = "topic map"
 
     @property
@@ -308,8 +311,8 @@ def topic_map_from_dict(d: Any, source: str = "topic map") -> TopicMap:
              for name in ROLES if name in roles_d}
     extra = {}
     for key in ("plan_topic", "controller_topic"):
-        if d.get(key) is not None:
-            extra[key] = _topic(d[key], f"{source}: {key}")
+        if key in d:  # null: the bag's copy is not looked for
+            extra[key] = None if d[key] is None else _topic(d[key], f"{source}: {key}")
     return TopicMap(sample_time, roles, source=source, **extra)
 
 
