@@ -24,6 +24,18 @@ class TopicMapError(ParameterError):
     """
 
 
+class SampleTimeError(RcridError):
+    """A sample time is not a number in [25 us, 100 ms], or not whole nanoseconds."""
+
+
+class SampleTimeMismatchError(SampleTimeError):
+    """Plan, controller, weights or models carry different sample times (both named)."""
+
+
+class DimensionMismatchError(RcridError):
+    """Plan, controller, weights or data have different numbers of axes (both named)."""
+
+
 class CdrError(RcridError):
     """A serialized CDR message does not have the expected layout."""
 
