@@ -32,6 +32,7 @@ from rcrid_nodes.errors import (
     MissingTopicError,
     PlanMismatchError,
     SampleIndexError,
+    SampleTimeMismatchError,
     StampJitterError,
     TopicMapError,
     UnsupportedBagError,
@@ -322,7 +323,8 @@ def test_map_that_does_not_fit_the_bag(truth, tmp_path: Path) -> None:
         read(lambda d: d["roles"]["u"].pop("index"))
     with pytest.raises(TopicMapError, match=r"field posit cannot be read"):
         read(lambda d: d["roles"]["y"].update(field="posit"))
-    with pytest.raises(TopicMapError, match=rf"sample_time 0.0005 s, but the plan has {SAMPLE_TIME:g} s"):
+    with pytest.raises(SampleTimeMismatchError, match=rf"fit: sample times disagree: topic map has 0.0005 s "
+                                                       rf"\(2000 Hz\), the plan has {SAMPLE_TIME!r} s"):
         read(lambda d: d.update(sample_time=0.0005))
 
 

@@ -92,8 +92,9 @@ _DELETE = object()
 @pytest.mark.parametrize(("change", "words"), [
     (_set("sample_rate", 5000), "unknown keys ['sample_rate']"),
     (_set("sample_time", _DELETE), "missing keys ['sample_time']"),
-    (_set("sample_time", 1e-6), "sample_time: must be in [2.5e-05, 0.1], got 1e-06"),
-    (_set("sample_time", "0.2 ms"), "sample_time: must be a finite number, got '0.2 ms'"),
+    (_set("sample_time", 1e-6), "sample_time: must be in [2.5e-05, 0.1] s (40 kHz to 10 Hz), got 1e-06"),
+    (_set("sample_time", 1.5e-4 + 1e-13), "sample_time: must be a whole number of nanoseconds"),
+    (_set("sample_time", "0.2 ms"), "sample_time: must be a number of seconds, got '0.2 ms'"),
     (_set("roles.u", _DELETE), "roles: missing keys ['u']"),
     (_set("roles.z", {}), "roles: unknown keys ['z']; allowed: ['r1', 'r2', 'u', 'y']"),
     (_set("roles.y.topic", "stage/position"), "roles.y.topic: must be an absolute topic name"),

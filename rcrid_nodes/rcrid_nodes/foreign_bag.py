@@ -49,11 +49,13 @@ from rcrid_nodes.errors import (
     MissingTopicError,
     NonFiniteSampleError,
     PlanMismatchError,
+    SampleTimeMismatchError,
     StampJitterError,
     TopicMapError,
     UnsupportedBagError,
     WrongMessageTypeError,
 )
+from rcrid_nodes.lti import sample_time_ns
 from rcrid_nodes.topic_map import RoleSpec, TopicMap
 
 __all__ = ["read_foreign_bag"]
@@ -61,8 +63,6 @@ __all__ = ["read_foreign_bag"]
 #: Storage plugins and serialization formats read (what ``rosbags`` reads of rosbag2).
 STORAGES = ("mcap", "sqlite3")
 SERIALIZATION = "cdr"
-#: Relative difference of two sample times above which they are different (docs/any_stage.md).
-SAMPLE_TIME_RTOL = 1e-9
 #: rcrid's topics of the references, the keys of the plan's excitation columns.
 _REFERENCE_TOPIC = {"r1": "/excitation/r1", "r2": "/excitation/r2"}
 
@@ -245,7 +245,7 @@ def _read_messages(
 def _sample_index(label: Path, tmap: TopicMap, samples: dict[str, _Samples],
                   total: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """``{role: (k, values)}`` for ``0 <= k < total``, sorted by ``k``, every check done."""
-    ts_ns = tmap.sample_time * 1e9
+    ts_ns = sample_time_ns(tmap.sample_time)
     t0: dict[str, int] = {}  # "first" per clock: earliest first message of the roles using it
     for name, spec in tmap.roles.items():
         m = spec.index.method
@@ -326,11 +326,14 @@ def _metadata(label: Path, what: str, topic: str | None, latched: dict[str, list
 
 
 def _check_sample_times(label: Path, tmap: TopicMap, plan: Any, controller: Any) -> None:
-    """Map, plan and controller at one sample time (relative difference <= 1e-9)."""
-    for what, ts in (("plan", plan.sample_time), ("controller", float(controller.dt))):
-        if abs(ts - tmap.sample_time) > SAMPLE_TIME_RTOL * tmap.sample_time:
-            raise TopicMapError(f"{label}: {tmap.source}: sample_time {tmap.sample_time:g} s, but the "
-                                f"{what} has {ts:g} s")
+    """Map, plan and controller at one sample time (:func:`rcrid_nodes.lti.check_same_sample_time`)."""
+    from rcrid_nodes.lti import check_same_sample_time
+
+    try:
+        check_same_sample_time(tmap.sample_time, tmap.source, plan.sample_time, "the plan")
+        check_same_sample_time(tmap.sample_time, tmap.source, float(controller.dt), "the controller")
+    except SampleTimeMismatchError as exc:
+        raise SampleTimeMismatchError(f"{label}: {exc}") from None
 
 
 def read_foreign_bag(
@@ -377,7 +380,9 @@ def read_foreign_bag(
         A topic of the map is not in the bag or has another type; no plan / controller.
     TopicMapError
         A field or ``select`` the messages do not have, a channel count other than the
-        plan's axes, a sample time other than the plan's or the controller's.
+        plan's axes.
+    SampleTimeMismatchError
+        The map's sample time is not the plan's or the controller's.
     StampJitterError, SampleIndexError
         A stamp further from its sample instant than the tolerance; a gap or a duplicate.
     NonFiniteSampleError, IndexRangeMismatchError, PlanMismatchError

@@ -31,7 +31,8 @@ from typing import Any
 
 from rcrid_nodes.bag import CONTROLLER_TOPIC, PLAN_TOPIC
 from rcrid_nodes.config_io import load_yaml_file, parse_yaml_text, short_repr
-from rcrid_nodes.errors import TopicMapError
+from rcrid_nodes.errors import SampleTimeError, TopicMapError
+from rcrid_nodes.lti import check_sample_time
 
 __all__ = [
     "INDEX_METHODS",
@@ -303,8 +304,10 @@ def topic_map_from_dict(d: Any, source: str = "topic map") -> TopicMap:
 
     """
     d = _check_keys(d, _TOP_KEYS, source, ("sample_time", "roles"))
-    # 25 us .. 100 ms, the accepted sample times (docs/any_stage.md)
-    sample_time = _number(d["sample_time"], f"{source}: sample_time", 25e-6, 0.1, lo_open=False)
+    try:
+        sample_time = check_sample_time(d["sample_time"], f"{source}: sample_time")
+    except SampleTimeError as exc:
+        raise TopicMapError(str(exc)) from None
     default_index = _index(d["index"], f"{source}: index") if "index" in d else None
     roles_d = _check_keys(d["roles"], set(ROLES), f"{source}: roles", REQUIRED_ROLES)
     roles = {name: _role(name, roles_d[name], default_index, f"{source}: roles.{name}")
