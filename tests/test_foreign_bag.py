@@ -1,6 +1,7 @@
 """Bags recorded by another rig (``ros2 bag record``), read through a topic map (issue 11, item 3).
 
-A ros2_control-style rig is played by writing its bag with ``rosbags`` (not rcrid's
+A ros2_control-style rig at 5 kHz (the wafer stage and Cexp at Ts = 0.2 ms) is played by
+writing its bag with ``rosbags`` (not rcrid's
 writer): ``sensor_msgs/msg/JointState`` on ``/joint_states`` (joints ``gripper, stage_y,
 stage_x`` in that order: the extra joint ignored, the order fixed by ``select``), the
 effort commands as ``std_msgs/msg/Float64MultiArray`` on ``/effort_controller/commands``
@@ -13,6 +14,7 @@ files. The truth is the same simulated data written by rcrid's own writer and re
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -26,7 +28,7 @@ from conftest import simulated_record
 from test_identification_node import MINI_PLAN
 
 from rcrid_nodes.bag import read_bag, write_record
-from rcrid_nodes.controller import controller_to_json, save_controller
+from rcrid_nodes.controller import cexp, controller_to_json, save_controller
 from rcrid_nodes.errors import (
     MetadataFileMismatchError,
     MissingTopicError,
@@ -41,13 +43,15 @@ from rcrid_nodes.errors import (
 from rcrid_nodes.foreign_bag import read_foreign_bag
 from rcrid_nodes.plan import load_plan
 from rcrid_nodes.topic_map import load_topic_map, topic_map_from_dict
+from sim_plant.model import WAFER_STAGE
 
 RCRID = str(Path(sys.executable).parent / "rcrid")
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE_MAP = REPO / "examples" / "topic_maps" / "ros2_control_stage.yaml"
-#: Sample time of the foreign rig [s].
-SAMPLE_TIME = 4e-4
-PLAN = dict(MINI_PLAN, sample_time=SAMPLE_TIME)
+#: Sample time of the foreign rig [s]: 5 kHz.
+SAMPLE_TIME = 2e-4
+#: The mini plan (9000 samples, 2 identification + 2 validation experiments) at 5 kHz.
+PLAN = dict(MINI_PLAN, name="mini_5khz", sample_time=SAMPLE_TIME)
 #: Wall-clock time of sample 0 on the foreign rig [ns] (a real epoch time, 2026).
 T_START_NS = 1_781_000_000_123_456_789
 JOINTS = ["gripper", "stage_y", "stage_x"]
@@ -131,7 +135,9 @@ def truth(tmp_path_factory: pytest.TempPathFactory):
     d = tmp_path_factory.mktemp("foreign")
     plan_file = d / "plan.yaml"
     plan_file.write_text(yaml.safe_dump(PLAN))
-    record = simulated_record(load_plan(plan_file))
+    stage = dataclasses.replace(WAFER_STAGE, sample_time=SAMPLE_TIME)  # the wafer stage at 5 kHz
+    record = simulated_record(load_plan(plan_file), controller=cexp(sample_time=SAMPLE_TIME), stage=stage)
+    assert record.controller.dt == SAMPLE_TIME and record.plan.sample_time == SAMPLE_TIME
     doc = yaml.safe_load(EXAMPLE_MAP.read_text())  # the example map, at the rig's rate
     (d / "map.yaml").write_text(yaml.safe_dump(dict(doc, sample_time=SAMPLE_TIME)))
     controller_file = d / "cexp.json"
@@ -281,7 +287,7 @@ def test_recorded_reference_must_be_the_plans(truth, tmp_path: Path) -> None:
 
 def test_plan_and_controller_from_the_bag_must_match_the_files(truth, tmp_path: Path) -> None:
     """A bag carrying the plan / controller topics: used without files; a differing file refused."""
-    from rcrid_nodes.controller import cexp, load_controller
+    from rcrid_nodes.controller import load_controller
 
     _d, record, plan_file, controller_file, _own = truth
     meta = write_foreign_bag(tmp_path / "meta", record, Rig(latched=True))
@@ -292,7 +298,7 @@ def test_plan_and_controller_from_the_bag_must_match_the_files(truth, tmp_path: 
     _assert_same_record(read_foreign_bag(meta, tmap, plan=load_plan(plan_file),
                                          controller=load_controller(controller_file)), record)
     with pytest.raises(MetadataFileMismatchError, match=r"controller file differs.*/controller/cexp"):
-        read_foreign_bag(meta, tmap, controller=cexp(bandwidth_hz=30.0))
+        read_foreign_bag(meta, tmap, controller=cexp(bandwidth_hz=30.0, sample_time=SAMPLE_TIME))
     with pytest.raises(MissingTopicError, match=r"no plan: the bag has no message on /experiment/plan; "
                                                  r"give it as a file \(--plan FILE\)"):
         read_foreign_bag(bag, tmap)  # the bag has no plan: a file is needed
