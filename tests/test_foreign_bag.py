@@ -1,15 +1,15 @@
 """Bags recorded by another rig (``ros2 bag record``), read through a topic map (issue 11, item 3).
 
 A ros2_control-style rig at 5 kHz (the wafer stage and Cexp at Ts = 0.2 ms) is played by
-writing its bag with ``rosbags`` (not rcrid's
-writer): ``sensor_msgs/msg/JointState`` on ``/joint_states`` (joints ``gripper, stage_y,
-stage_x`` in that order: the extra joint ignored, the order fixed by ``select``), the
-effort commands as ``std_msgs/msg/Float64MultiArray`` on ``/effort_controller/commands``
-(no header: indexed by receive time), r1 as ``Float64MultiArray`` too, r2 not recorded
-(the plan gives it), header stamps on a wall clock with 1 us uniform jitter, receive times
-20..60 us later, the rig idling on after the plan's last sample; plan and controller as
-files. The truth is the same simulated data written by rcrid's own writer and read by
-``read_bag``: the records must be equal, and so the results of ``rcrid analyze``.
+writing its bag with ``rosbags`` (not rcrid's writer): ``sensor_msgs/msg/JointState`` on
+``/joint_states`` (joints ``gripper, stage_y, stage_x`` in that order: the extra joint
+ignored, the order fixed by ``select``), the effort commands as
+``std_msgs/msg/Float64MultiArray`` on ``/effort_controller/commands`` (no header: indexed
+by receive time), r1 as ``Float64MultiArray`` too, r2 not recorded (the plan gives it),
+header stamps on a wall clock with 1 us uniform jitter, receive times 20..60 us later, the
+rig idling on after the plan's last sample; plan and controller as files. The truth is the
+same simulated data written by rcrid's own writer and read by ``read_bag``: the records
+must be equal, and so the results of ``rcrid analyze``.
 """
 
 from __future__ import annotations
