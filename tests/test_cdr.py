@@ -218,3 +218,203 @@ def test_array_encoders_refuse_bad_input(k, xy, match):
     if xy.shape == (k.size, 2) and k.ndim == 1:
         with pytest.raises(CdrError, match=match):
             encode_clock_array(k)
+
+
+# --------------------------------------------------------------------------------------
+# JointState: the rig's sample messages for n axes, against rosbags' CDR serializer
+# --------------------------------------------------------------------------------------
+
+from rcrid_nodes.cdr import (  # noqa: E402
+    JointStateLayout,
+    parse_joint_state,
+    sample_time_ns,
+)
+
+AXES = {1: ("x",), 2: ("x", "y"), 3: ("x", "y", "z")}
+
+
+def _rosbags_joint_state(names, field, sec, nanosec, values):
+    """The same message serialized by rosbags (an independent CDR implementation)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    t = store.types
+    arrays = {a: np.array(values if a == field else [], dtype=np.float64)
+              for a in ("position", "velocity", "effort")}
+    msg = t["sensor_msgs/msg/JointState"](
+        header=t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec),
+                                        frame_id=""),
+        name=list(names), **arrays)
+    return bytes(store.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+
+
+@pytest.mark.parametrize("n", [1, 2, 3])
+@pytest.mark.parametrize("field", ["position", "effort"])
+@pytest.mark.parametrize("ts_ns", [400_000, 200_000, 1_000_000, 50_000])
+@given(k=st.integers(0, 10**9), data=st.data())
+@settings(max_examples=15, deadline=None)
+def test_joint_state_equals_rosbags_bytes(n, field, ts_ns, k, data):
+    values = data.draw(st.lists(finite, min_size=n, max_size=n))
+    lay = JointStateLayout(AXES[n], field, ts_ns)
+    ours = lay.encode(k, values)
+    sec, nanosec = divmod(k * ts_ns, 1_000_000_000)
+    assert ours == _rosbags_joint_state(AXES[n], field, sec, nanosec, values)
+    assert len(ours) == lay.size
+    assert lay.decode(ours) == (k, tuple(values))
+    assert lay.encode_array(np.array([k]), np.array([values])).tobytes() == ours
+
+
+@pytest.mark.parametrize(("names", "field"), [(("x",), "effort"), (("x", "y"), "position"),
+                                              (("joint_1", "j2", "wrist_3"), "effort")])
+def test_joint_state_rclpy_bytes_decode(names, field):
+    """rclpy leaves junk in the padding and appends 8 bytes: both ignored."""
+    from sensor_msgs.msg import JointState
+
+    lay = JointStateLayout(names, field, 200_000)
+    vals = [0.5 * (i + 1) for i in range(len(names))]
+    m = JointState(name=list(names), **{field: vals})
+    m.header.stamp.sec, m.header.stamp.nanosec = 3, 600_000  # k = 15003 at 200 us
+    theirs = serialize_message(m)
+    assert lay.size <= len(theirs) <= lay.size + 8
+    assert lay.decode(theirs) == (15003, tuple(vals))
+    k, v = lay.decode_many([theirs] * 4)
+    assert k.tolist() == [15003] * 4 and v.tolist() == [vals] * 4
+    back = deserialize_message(lay.encode(15003, vals), JointState)
+    assert list(back.name) == list(names) and list(getattr(back, field)) == vals
+    assert (back.header.stamp.sec, back.header.stamp.nanosec, back.header.frame_id) == (3, 600_000, "")
+    p = parse_joint_state(theirs)
+    assert p.name == tuple(names) and getattr(p, field) == tuple(vals)
+
+
+def test_joint_state_many_equals_one_by_one():
+    rng = np.random.default_rng(1)
+    for n in (1, 2, 3):
+        for field in ("position", "effort"):
+            lay = JointStateLayout(AXES[n], field, 100_000)
+            k = rng.integers(0, 10**8, 300)
+            v = rng.normal(size=(300, n)) * 10.0 ** rng.integers(-300, 300, (300, n))
+            a = lay.encode_array(k, v)
+            assert a.dtype == lay.fields and a.dtype.itemsize == lay.size
+            one_by_one = [lay.encode(int(kk), vv.tolist()) for kk, vv in zip(k, v, strict=True)]
+            assert a.tobytes() == b"".join(one_by_one)
+            k2, v2 = lay.decode_array(a.tobytes(), 300)
+            assert k2.dtype == np.int64 and k2.tolist() == k.tolist()
+            np.testing.assert_array_equal(v2, v)
+            msgs = [a[i].tobytes() for i in range(300)]
+            msgs[7] += b"\x00" * 4  # mixed lengths: the one-by-one path
+            k3, v3 = lay.decode_many(msgs)
+            assert k3.tolist() == k.tolist()
+            np.testing.assert_array_equal(v3, v)
+    k0, v0 = JointStateLayout(AXES[3], "effort").decode_many([])
+    assert k0.shape == (0,) and v0.shape == (0, 3)
+
+
+def _js(names=("x", "y"), field="position", values=(1.0, 2.0), stamp=(0, 400_000), frame="", **other):
+    from sensor_msgs.msg import JointState
+
+    m = JointState(name=list(names), **{field: list(values)}, **other)
+    m.header.stamp.sec, m.header.stamp.nanosec = stamp
+    m.header.frame_id = frame
+    return serialize_message(m)
+
+
+@pytest.mark.parametrize(
+    ("buf", "match"),
+    [
+        (_js(names=("x", "z")), r"name is \['x', 'z'\], expected \['x', 'y'\]"),
+        (_js(names=("x", "y", "z"), values=(1.0, 2.0, 3.0)), r"name is \['x', 'y', 'z'\]"),
+        (_js(field="effort"), "position has 0 values, expected 2"),
+        (_js(velocity=[0.0, 0.0]), "velocity has 2 values, expected 0"),
+        (_js(values=(1.0,)), "position has 1 values, expected 2"),
+        (_js(frame="stage"), "header.frame_id is 'stage', expected ''"),
+        (_js(stamp=(0, 400_001)), "not a multiple of Ts = 400000 ns"),
+        (b"\x01\x00\x00\x00" + _js()[4:], "not little-endian CDR"),
+        (_js()[:30], "ends inside"),
+        (_js() + bytes(9), "bytes after the message"),
+    ],
+)
+def test_joint_state_mismatch_says_what_differs(buf, match):
+    lay = JointStateLayout(("x", "y"), "position", 400_000)
+    with pytest.raises(CdrError, match=match):
+        lay.decode(buf)
+    good = lay.encode(1, [0.0, 0.0])
+    with pytest.raises(CdrError, match=f"message 2: .*{match}"):
+        lay.decode_many([good, good, buf, good])
+
+
+def test_joint_state_vectorised_path_names_the_bad_message():
+    lay = JointStateLayout(("a", "b"), "effort", 400_000)
+    a = bytearray(lay.encode_array(np.arange(5), np.ones((5, 2))).tobytes())
+    a[3 * lay.size + 8 : 3 * lay.size + 12] = (400_001).to_bytes(4, "little")
+    with pytest.raises(CdrError, match="message 3: .*not a multiple of Ts"):
+        lay.decode_array(bytes(a), 5)
+    b = bytearray(lay.encode_array(np.arange(5), np.ones((5, 2))).tobytes())
+    b[lay.size + 36] = ord("c")  # second name "b" -> "c"
+    with pytest.raises(CdrError, match=r"message 1: .*name is \['a', 'c'\]"):
+        lay.decode_array(bytes(b), 5)
+    with pytest.raises(CdrError, match="not 5 messages of"):
+        lay.decode_array(bytes(b)[:-1], 5)
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (((), "position"), "1 or more"),
+        ((("x", "x"), "position"), "distinct"),
+        ((("x", ""), "position"), "non-empty"),
+        ((("x",), "velocity"), "field 'velocity'"),
+        ((("x",), "position", 0), "positive integer"),
+        ((("x",), "position", 4e5), "positive integer"),
+    ],
+)
+def test_joint_state_layout_refuses_bad_arguments(args, match):
+    with pytest.raises(CdrError, match=match):
+        JointStateLayout(*args)
+
+
+def test_joint_state_encoder_refuses_bad_input():
+    lay = JointStateLayout(("x", "y"), "position", 400_000)
+    with pytest.raises(CdrError, match=r"expected 2 values \(x, y\), got 3"):
+        lay.encode(0, [1.0, 2.0, 3.0])
+    with pytest.raises(CdrError, match="negative"):
+        lay.encode(-1, [1.0, 2.0])
+    with pytest.raises(CdrError, match=r"values of shape \(N, 2\)"):
+        lay.encode_array(np.arange(3), np.zeros((3, 3)))
+    with pytest.raises(CdrError, match="message 1: .*overflows"):
+        lay.encode_array(np.array([0, K_MAX + 1]), np.zeros((2, 2)))
+
+
+@pytest.mark.parametrize(("ts", "ns"), [(4e-4, 400_000), (1e-3, 1_000_000), (1 / 5000, 200_000),
+                                        (1e-4, 100_000), (25e-6, 25_000), (0.1, 100_000_000)])
+def test_sample_time_ns(ts, ns):
+    assert sample_time_ns(ts) == ns
+
+
+@pytest.mark.parametrize("ts", [1 / 3000, 0.0, -4e-4, float("nan"), float("inf"), "fast", 4.0000001e-4])
+def test_sample_time_ns_refuses_non_whole_nanoseconds(ts):
+    with pytest.raises(CdrError, match="sample time"):
+        sample_time_ns(ts)
+
+
+@pytest.mark.parametrize("ts_ns", [200_000, 1_000_000, 100_000])
+def test_clock_and_stamps_at_any_sample_time(ts_ns):
+    k = 123_457
+    c = Clock()
+    c.clock.sec, c.clock.nanosec = divmod(k * ts_ns, 1_000_000_000)
+    theirs = serialize_message(c)
+    assert encode_clock(k, ts_ns) == theirs
+    assert decode_clock(theirs, ts_ns) == k
+    assert encode_clock_array(np.array([k, 0]), ts_ns).tobytes() == theirs + encode_clock(0, ts_ns)
+    m, _ = _ros_stamped(PointStamped, 0, 1.0, 2.0)
+    m.header.stamp.sec, m.header.stamp.nanosec = c.clock.sec, c.clock.nanosec
+    assert decode_xy_stamped(serialize_message(m), ts_ns) == (k, 1.0, 2.0)
+    assert decode_xy_stamped(encode_xy_stamped(k, 1.0, 2.0, ts_ns), ts_ns) == (k, 1.0, 2.0)
+    k2, xy = decode_xy_stamped_array(encode_xy_stamped_array(np.array([k]), np.array([[1.0, 2.0]]),
+                                                             ts_ns).tobytes(), 1, ts_ns)
+    assert k2.tolist() == [k]
+    # a stamp on the 400 us grid but not on a 1 ms one
+    if ts_ns == 1_000_000:
+        with pytest.raises(CdrError, match="not a multiple of Ts = 1000000 ns"):
+            decode_clock(encode_clock(1), ts_ns)
+    p = parse_joint_state(JointStateLayout(("q",), "position", ts_ns).encode(k, [0.0]))
+    assert (p.sec, p.nanosec) == (c.clock.sec, c.clock.nanosec)

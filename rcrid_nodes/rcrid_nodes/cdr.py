@@ -1,9 +1,31 @@
 r"""Fixed-layout CDR encode/decode of the rig's messages, without rclpy.
 
-The sample topics carry ``geometry_msgs/msg/PointStamped`` or
-``geometry_msgs/msg/Vector3Stamped`` with ``header.frame_id == "stage"``. Both types have the
-same CDR layout (a header, then three float64), so one encoder and one decoder serve both.
-Little-endian CDR, encapsulation header ``00 01 00 00``; offsets below include that header::
+The rig's sample topics carry ``sensor_msgs/msg/JointState`` (docs/any_stage.md, "Messages
+of the rig"): one message per sample, ``name`` = the plan's axes, the values in
+``position`` (y, r2) or ``effort`` (u, r1), the other arrays empty, ``header.frame_id ==
+""`` and ``header.stamp = k * Ts``. For a given (axes, field, Ts) every message has the same
+layout, so :class:`JointStateLayout` encodes and decodes it with one ``struct`` template
+(one message) or one structured numpy dtype (many). Little-endian CDR, encapsulation
+header ``00 01 00 00``; for axes ``("x", "y")`` in ``position`` (offsets include the
+encapsulation header; 8-byte alignment counts from the end of it)::
+
+    0  encapsulation  00 01 00 00
+    4  int32   header.stamp.sec
+    8  uint32  header.stamp.nanosec
+    12 uint32  len(frame_id) + 1 = 1, then "\0" and 3 padding bytes
+    20 uint32  len(name) = 2
+    24 uint32  2, then "x\0" and 2 padding bytes
+    32 uint32  2, then "y\0" and 2 padding bytes
+    40 uint32  len(position) = 2
+    44 float64 position[0], position[1]   (8-byte aligned counting from byte 4)
+    60 uint32  len(velocity) = 0
+    64 uint32  len(effort) = 0
+    68 end
+
+Bags written before JointState (two axes ``x, y``) carry ``geometry_msgs/msg/PointStamped``
+or ``geometry_msgs/msg/Vector3Stamped`` with ``header.frame_id == "stage"``. Both types have
+the same CDR layout (a header, then three float64), so one encoder and one decoder serve
+both; they stay for reading (and writing, in tests) those bags::
 
     0  encapsulation  00 01 00 00
     4  int32   header.stamp.sec
@@ -14,24 +36,31 @@ Little-endian CDR, encapsulation header ``00 01 00 00``; offsets below include t
     28 float64 x, y, z
     52 end
 
-Stamps are ``k * Ts`` in exact integer nanoseconds (``Ts = 400 us``), so the sample index is
-``k = stamp_ns // TS_NS`` and a stamp that is not a multiple of ``TS_NS`` is an error.
+Stamps are ``k * Ts`` in exact integer nanoseconds: every function takes the sample time
+in whole nanoseconds (``sample_time_ns``, default :data:`DEFAULT_SAMPLE_TIME_NS` = 400 000,
+the simulated stage's 2.5 kHz; :func:`sample_time_ns` converts seconds), the sample index
+is ``k = stamp_ns // sample_time_ns`` and a stamp off that grid is an error.
 
 Decoders accept any bytes in the padding and in the two options bytes of the encapsulation
-header (rclpy leaves uninitialised memory in the padding), and reject everything else that
-differs from the layout: wrong length, big-endian representation, another frame id, a
-stamp off the sample grid.
+header (rclpy leaves uninitialised memory in the padding, and its serializer appends up to
+:data:`TRAILING_BYTES` bytes after a JointState), and reject everything else that differs
+from the layout: wrong length, big-endian representation, another frame id, other names,
+another number of values, a non-empty array that should be empty, a stamp off the grid.
 """
 
 from __future__ import annotations
 
 import struct
 from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from rcrid_nodes.errors import CdrError
 from rcrid_nodes.lti import TS_NS
+
+#: Sample time (ns) of the functions' ``sample_time_ns`` default: 400 us, 2.5 kHz.
+DEFAULT_SAMPLE_TIME_NS: int = TS_NS
 
 #: ``frame_id`` of every sample message.
 FRAME_ID = "stage"
@@ -84,20 +113,71 @@ assert XY_STAMPED_DTYPE.itemsize == XY_STAMPED_SIZE
 CLOCK_DTYPE = np.dtype([("encap", "V2"), ("options", "V2"), ("sec", "<i4"), ("nanosec", "<u4")])
 assert CLOCK_DTYPE.itemsize == CLOCK_SIZE
 
-# largest sample index whose stamp fits the int32 seconds of a ROS Time
-_K_MAX = ((0x7FFFFFFF + 1) * _NS_PER_S - 1) // TS_NS
+# a sample time must be this close (ns) to a whole number of nanoseconds
+_NS_TOLERANCE = 1e-3
 
 
-def _stamp(k: int) -> tuple[int, int]:
+def sample_time_ns(sample_time: float) -> int:
+    """A sample time in seconds as the whole nanoseconds the stamps are counted in.
+
+    Parameters
+    ----------
+    sample_time : float
+        Sample time ``Ts`` in seconds, e.g. ``4e-4``.
+
+    Returns
+    -------
+    int
+        ``Ts`` in nanoseconds, e.g. ``400000``.
+
+    Raises
+    ------
+    CdrError
+        If ``Ts`` is not positive and finite, or not a whole number of nanoseconds (to
+        1e-3 ns): the stamps ``k * Ts`` could not be exact.
+
+    Examples
+    --------
+    >>> sample_time_ns(4e-4), sample_time_ns(1 / 5000)
+    (400000, 200000)
+
+    """
+    try:
+        ns = float(sample_time) * _NS_PER_S
+    except (TypeError, ValueError):
+        raise CdrError(f"sample time {sample_time!r} is not a number of seconds") from None
+    if not (np.isfinite(ns) and ns >= 0.5):
+        raise CdrError(f"sample time {sample_time!r} s is not a positive duration of at least 1 ns")
+    whole = round(ns)
+    if abs(ns - whole) > _NS_TOLERANCE:
+        raise CdrError(
+            f"sample time {sample_time!r} s is not a whole number of nanoseconds ({ns!r} ns):"
+            " the stamps k * Ts must be exact"
+        )
+    return int(whole)
+
+
+def _check_ts(ts_ns: int) -> int:
+    if isinstance(ts_ns, bool) or not isinstance(ts_ns, (int, np.integer)) or ts_ns <= 0:
+        raise CdrError(f"sample_time_ns must be a positive integer of nanoseconds, got {ts_ns!r}")
+    return int(ts_ns)
+
+
+def _k_max(ts_ns: int) -> int:
+    """Largest sample index whose stamp fits the int32 seconds of a ROS Time."""
+    return ((0x7FFFFFFF + 1) * _NS_PER_S - 1) // ts_ns
+
+
+def _stamp(k: int, ts_ns: int = DEFAULT_SAMPLE_TIME_NS) -> tuple[int, int]:
     if k < 0:
         raise CdrError(f"sample index k = {k} is negative")
-    sec, nanosec = divmod(k * TS_NS, _NS_PER_S)
+    sec, nanosec = divmod(k * ts_ns, _NS_PER_S)
     if sec > 0x7FFFFFFF:
         raise CdrError(f"sample index k = {k} overflows the int32 seconds of a ROS stamp")
     return sec, nanosec
 
 
-def encode_xy_stamped(k: int, x: float, y: float) -> bytes:
+def encode_xy_stamped(k: int, x: float, y: float, sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS) -> bytes:
     """Serialize sample ``k`` as a PointStamped / Vector3Stamped CDR message.
 
     Parameters
@@ -106,6 +186,8 @@ def encode_xy_stamped(k: int, x: float, y: float) -> bytes:
         Sample index; the stamp is ``k * Ts`` in exact integer nanoseconds.
     x, y : float
         First two vector components; ``z`` is 0.
+    sample_time_ns : int
+        Sample time ``Ts`` in nanoseconds (default 400 000).
 
     Returns
     -------
@@ -123,17 +205,19 @@ def encode_xy_stamped(k: int, x: float, y: float) -> bytes:
     (2500, 1.0, -2.0)
 
     """
-    sec, nanosec = _stamp(k)
+    sec, nanosec = _stamp(k, _check_ts(sample_time_ns))
     return _XY.pack(_ENCAPSULATION, sec, nanosec, 6, _FRAME, x, y, 0.0)
 
 
-def encode_clock(k: int) -> bytes:
+def encode_clock(k: int, sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS) -> bytes:
     """Serialize a ``rosgraph_msgs/msg/Clock`` at sim time ``k * Ts``.
 
     Parameters
     ----------
     k : int
         Sample index.
+    sample_time_ns : int
+        Sample time ``Ts`` in nanoseconds (default 400 000).
 
     Returns
     -------
@@ -146,17 +230,21 @@ def encode_clock(k: int) -> bytes:
         If ``k`` is negative or its stamp does not fit a ROS ``Time``.
 
     """
-    sec, nanosec = _stamp(k)
+    sec, nanosec = _stamp(k, _check_ts(sample_time_ns))
     return _CLOCK.pack(_ENCAPSULATION, sec, nanosec)
 
 
-def stamps_array(k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def stamps_array(
+    k: np.ndarray, sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS
+) -> tuple[np.ndarray, np.ndarray]:
     """ROS stamps of many sample indices: ``k * Ts`` as ``(sec, nanosec)``.
 
     Parameters
     ----------
     k : numpy.ndarray
         ``(n,)`` integer sample indices.
+    sample_time_ns : int
+        Sample time ``Ts`` in nanoseconds (default 400 000).
 
     Returns
     -------
@@ -172,17 +260,18 @@ def stamps_array(k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         fit a ROS ``Time`` (the position of the first bad one is named).
 
     """
+    ts = _check_ts(sample_time_ns)
     k = np.asarray(k)
     if k.ndim != 1 or (k.size and k.dtype.kind not in "iu"):
         raise CdrError(f"sample indices must be a 1-D integer array, got shape {k.shape} dtype {k.dtype}")
-    bad = np.flatnonzero((k < 0) | (k > _K_MAX))
+    bad = np.flatnonzero((k < 0) | (k > _k_max(ts)))
     if bad.size:
         i = int(bad[0])
         try:
-            _stamp(int(k[i]))
+            _stamp(int(k[i]), ts)
         except CdrError as exc:
             raise CdrError(f"message {i}: {exc}") from None
-    sec, nanosec = np.divmod(k.astype(np.int64) * TS_NS, _NS_PER_S)
+    sec, nanosec = np.divmod(k.astype(np.int64) * ts, _NS_PER_S)
     return sec.astype(np.int32), nanosec.astype(np.uint32)
 
 
@@ -195,7 +284,9 @@ def _from_template(n: int, dtype: np.dtype, template: bytes, fields: dict[str, n
     return out
 
 
-def encode_xy_stamped_array(k: np.ndarray, xy: np.ndarray) -> np.ndarray:
+def encode_xy_stamped_array(
+    k: np.ndarray, xy: np.ndarray, sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS
+) -> np.ndarray:
     """Serialize many samples as PointStamped / Vector3Stamped CDR messages at once.
 
     Parameters
@@ -204,6 +295,8 @@ def encode_xy_stamped_array(k: np.ndarray, xy: np.ndarray) -> np.ndarray:
         ``(n,)`` integer sample indices; message ``i`` is stamped ``k[i] * Ts``.
     xy : numpy.ndarray
         ``(n, 2)`` first two vector components (float64); ``z`` is 0.
+    sample_time_ns : int
+        Sample time ``Ts`` in nanoseconds (default 400 000).
 
     Returns
     -------
@@ -234,18 +327,20 @@ def encode_xy_stamped_array(k: np.ndarray, xy: np.ndarray) -> np.ndarray:
     k = np.asarray(k)
     if xy.ndim != 2 or xy.shape[1] != 2 or k.shape != (xy.shape[0],):
         raise CdrError(f"expected k of shape (n,) and xy of shape (n, 2), got {k.shape} and {xy.shape}")
-    sec, nanosec = stamps_array(k)
+    sec, nanosec = stamps_array(k, sample_time_ns)
     fields = {"sec": sec, "nanosec": nanosec, "x": xy[:, 0], "y": xy[:, 1]}
     return _from_template(k.size, XY_STAMPED_FIELDS, XY_STAMPED_TEMPLATE, fields).view(XY_STAMPED_DTYPE)
 
 
-def encode_clock_array(k: np.ndarray) -> np.ndarray:
+def encode_clock_array(k: np.ndarray, sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS) -> np.ndarray:
     """Serialize many ``rosgraph_msgs/msg/Clock`` messages at sim times ``k * Ts``.
 
     Parameters
     ----------
     k : numpy.ndarray
         ``(n,)`` integer sample indices.
+    sample_time_ns : int
+        Sample time ``Ts`` in nanoseconds (default 400 000).
 
     Returns
     -------
@@ -259,18 +354,26 @@ def encode_clock_array(k: np.ndarray) -> np.ndarray:
         If a ``k`` is negative or its stamp does not fit a ROS ``Time`` (position named).
 
     """
-    sec, nanosec = stamps_array(k)
+    sec, nanosec = stamps_array(k, sample_time_ns)
     fields = {"sec": sec, "nanosec": nanosec}
     return _from_template(sec.size, CLOCK_FIELDS, CLOCK_TEMPLATE, fields).view(CLOCK_DTYPE)
 
 
-def _stamp_to_k(sec: int, nanosec: int, where: str) -> int:
+def _stamp_to_k(sec: int, nanosec: int, where: str, ts_ns: int = DEFAULT_SAMPLE_TIME_NS) -> int:
     if sec < 0 or nanosec >= _NS_PER_S:
         raise CdrError(f"{where}: invalid stamp sec={sec} nanosec={nanosec}")
-    k, rem = divmod(sec * _NS_PER_S + nanosec, TS_NS)
+    k, rem = divmod(sec * _NS_PER_S + nanosec, ts_ns)
     if rem:
-        raise CdrError(f"{where}: stamp {sec}.{nanosec:09d} s is not a multiple of Ts = {TS_NS} ns")
+        raise CdrError(f"{where}: stamp {sec}.{nanosec:09d} s is not a multiple of Ts = {ts_ns} ns")
     return k
+
+
+def _stamps_to_k(sec: np.ndarray, nanosec: np.ndarray, ts_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """Sample indices of many stamps and the mask of the valid ones (on the grid)."""
+    ok = (sec >= 0) & (nanosec < _NS_PER_S)
+    ns = sec.astype(np.int64) * _NS_PER_S + nanosec.astype(np.int64)
+    k, rem = np.divmod(ns, ts_ns)
+    return k, ok & (rem == 0)
 
 
 def _check_header(buf: bytes, where: str) -> None:
@@ -278,13 +381,15 @@ def _check_header(buf: bytes, where: str) -> None:
         raise CdrError(f"{where}: encapsulation {bytes(buf[:4]).hex()} is not little-endian CDR (0001....)")
 
 
-def decode_clock(buf: bytes) -> int:
+def decode_clock(buf: bytes, sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS) -> int:
     """Sample index ``k`` of a serialized ``rosgraph_msgs/msg/Clock``.
 
     Parameters
     ----------
     buf : bytes
         CDR message.
+    sample_time_ns : int
+        Sample time ``Ts`` in nanoseconds (default 400 000).
 
     Returns
     -------
@@ -301,16 +406,18 @@ def decode_clock(buf: bytes) -> int:
         raise CdrError(f"Clock: expected {CLOCK_SIZE} bytes, got {len(buf)}")
     _check_header(buf, "Clock")
     _, sec, nanosec = _CLOCK.unpack(buf)
-    return _stamp_to_k(sec, nanosec, "Clock")
+    return _stamp_to_k(sec, nanosec, "Clock", _check_ts(sample_time_ns))
 
 
-def decode_xy_stamped(buf: bytes) -> tuple[int, float, float]:
+def decode_xy_stamped(buf: bytes, sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS) -> tuple[int, float, float]:
     """Decode a PointStamped / Vector3Stamped sample message.
 
     Parameters
     ----------
     buf : bytes
         CDR message as received with ``raw=True`` or read from a bag.
+    sample_time_ns : int
+        Sample time ``Ts`` in nanoseconds (default 400 000).
 
     Returns
     -------
@@ -338,16 +445,20 @@ def decode_xy_stamped(buf: bytes) -> tuple[int, float, float]:
             f"stamped sample: frame_id is {frame[: max(flen - 1, 0)]!r} (length field {flen}),"
             f" expected {FRAME_ID!r}"
         )
-    return _stamp_to_k(sec, nanosec, "stamped sample"), x, y
+    return _stamp_to_k(sec, nanosec, "stamped sample", _check_ts(sample_time_ns)), x, y
 
 
-def decode_xy_stamped_many(bufs: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
+def decode_xy_stamped_many(
+    bufs: Sequence[bytes], sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS
+) -> tuple[np.ndarray, np.ndarray]:
     """Decode many sample messages at once.
 
     Parameters
     ----------
     bufs : sequence of bytes
         Serialized PointStamped / Vector3Stamped messages.
+    sample_time_ns : int
+        Sample time ``Ts`` in nanoseconds (default 400 000).
 
     Returns
     -------
@@ -372,11 +483,13 @@ def decode_xy_stamped_many(bufs: Sequence[bytes]) -> tuple[np.ndarray, np.ndarra
     n = len(bufs)
     joined = b"".join(bufs)
     if len(joined) != n * XY_STAMPED_SIZE or (n and set(map(len, bufs)) != {XY_STAMPED_SIZE}):
-        return _decode_many_general(bufs)
-    return decode_xy_stamped_array(joined, n)
+        return _decode_many_general(bufs, sample_time_ns)
+    return decode_xy_stamped_array(joined, n, sample_time_ns)
 
 
-def decode_xy_stamped_array(joined: bytes, n: int) -> tuple[np.ndarray, np.ndarray]:
+def decode_xy_stamped_array(
+    joined: bytes, n: int, sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS
+) -> tuple[np.ndarray, np.ndarray]:
     """Decode ``n`` concatenated 52-byte sample messages (the vectorised kernel).
 
     Parameters
@@ -385,6 +498,8 @@ def decode_xy_stamped_array(joined: bytes, n: int) -> tuple[np.ndarray, np.ndarr
         ``n * 52`` bytes.
     n : int
         Number of messages.
+    sample_time_ns : int
+        Sample time ``Ts`` in nanoseconds (default 400 000).
 
     Returns
     -------
@@ -401,34 +516,27 @@ def decode_xy_stamped_array(joined: bytes, n: int) -> tuple[np.ndarray, np.ndarr
     """
     if len(joined) != n * XY_STAMPED_SIZE:
         raise CdrError(f"expected {n} x {XY_STAMPED_SIZE} bytes, got {len(joined)}")
+    ts = _check_ts(sample_time_ns)
     a = np.frombuffer(joined, dtype=XY_STAMPED_DTYPE, count=n)
-    ok = (
-        (a["encap"] == np.void(b"\x00\x01"))
-        & (a["frame_len"] == 6)
-        & (a["frame"] == b"stage")
-        & (a["sec"] >= 0)
-        & (a["nanosec"] < _NS_PER_S)
-    )
-    ns = a["sec"].astype(np.int64) * _NS_PER_S + a["nanosec"].astype(np.int64)
-    k, rem = np.divmod(ns, TS_NS)
-    ok &= rem == 0
+    k, ok = _stamps_to_k(a["sec"], a["nanosec"], ts)
+    ok &= (a["encap"] == np.void(b"\x00\x01")) & (a["frame_len"] == 6) & (a["frame"] == b"stage")
     if not ok.all():
         i = int(np.flatnonzero(~ok)[0])
         try:
-            decode_xy_stamped(joined[i * XY_STAMPED_SIZE : (i + 1) * XY_STAMPED_SIZE])
+            decode_xy_stamped(joined[i * XY_STAMPED_SIZE : (i + 1) * XY_STAMPED_SIZE], ts)
         except CdrError as exc:
             raise CdrError(f"message {i}: {exc}") from None
         raise CdrError(f"message {i}: does not match the stamped-sample layout")  # unreachable
     return k, a["xyz"][:, :2].copy()
 
 
-def _decode_many_general(bufs: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
+def _decode_many_general(bufs: Sequence[bytes], ts_ns: int) -> tuple[np.ndarray, np.ndarray]:
     n = len(bufs)
     k = np.empty(n, dtype=np.int64)
     xy = np.empty((n, 2))
     for i, b in enumerate(bufs):
         try:
-            k[i], xy[i, 0], xy[i, 1] = decode_xy_stamped(b)
+            k[i], xy[i, 0], xy[i, 1] = decode_xy_stamped(b, ts_ns)
         except CdrError as exc:
             raise CdrError(f"message {i}: {exc}") from None
     return k, xy
@@ -492,3 +600,453 @@ def decode_string(buf: bytes) -> str:
         return bytes(buf[8 : 8 + n - 1]).decode("utf-8")
     except UnicodeDecodeError as exc:
         raise CdrError(f"String: text is not valid UTF-8 ({exc})") from None
+
+
+# --------------------------------------------------------------------------------------
+# sensor_msgs/msg/JointState: the rig's sample messages for n axes
+# --------------------------------------------------------------------------------------
+
+#: The JointState arrays, in message order.
+JOINT_STATE_ARRAYS = ("position", "velocity", "effort")
+#: The arrays a rig sample message carries its values in.
+JOINT_STATE_FIELDS = ("position", "effort")
+#: Bytes a decoder accepts after a JointState message (rclpy's serializer appends 8).
+TRAILING_BYTES = 8
+
+
+class JointStateMessage(NamedTuple):
+    """A ``sensor_msgs/msg/JointState`` as parsed by :func:`parse_joint_state`.
+
+    Attributes
+    ----------
+    sec, nanosec : int
+        ``header.stamp``.
+    frame_id : str
+        ``header.frame_id``.
+    name : tuple of str
+        Joint (axis) names.
+    position, velocity, effort : tuple of float
+        The three arrays.
+
+    """
+
+    sec: int
+    nanosec: int
+    frame_id: str
+    name: tuple[str, ...]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
+    effort: tuple[float, ...]
+
+
+class _Cursor:
+    """Bounds-checked reading of a CDR body (alignment from the end of the 4-byte header)."""
+
+    def __init__(self, buf: bytes) -> None:
+        self.buf, self.pos = bytes(buf), 4
+
+    def take(self, fmt: str, size: int, what: str) -> tuple[Any, ...]:
+        self.pos = 4 + -(-(self.pos - 4) // size) * size
+        count = struct.calcsize("<" + fmt)
+        if self.pos + count > len(self.buf):
+            raise CdrError(f"JointState: message of {len(self.buf)} bytes ends inside {what}")
+        out = struct.unpack_from("<" + fmt, self.buf, self.pos)
+        self.pos += count
+        return out
+
+    def string(self, what: str) -> str:
+        (n,) = self.take("I", 4, f"the length of {what}")
+        if n == 0 or self.pos + n > len(self.buf):
+            raise CdrError(
+                f"JointState: {what}: length field {n} does not fit a message of {len(self.buf)} bytes"
+            )
+        raw = self.buf[self.pos : self.pos + n]
+        self.pos += n
+        if raw[-1] != 0:
+            raise CdrError(f"JointState: {what} is not NUL-terminated")
+        try:
+            return raw[:-1].decode("utf-8")
+        except UnicodeDecodeError:
+            raise CdrError(f"JointState: {what} is not valid UTF-8") from None
+
+    def count(self, what: str) -> int:
+        (n,) = self.take("I", 4, f"the length of {what}")
+        if n > len(self.buf):
+            raise CdrError(f"JointState: {what} claims {n} elements in a message of {len(self.buf)} bytes")
+        return n
+
+
+def parse_joint_state(buf: bytes) -> JointStateMessage:
+    """Parse any serialized ``sensor_msgs/msg/JointState`` (the general, slow decoder).
+
+    Parameters
+    ----------
+    buf : bytes
+        Little-endian CDR message.
+
+    Returns
+    -------
+    JointStateMessage
+        Stamp, frame id, names and the three arrays.
+
+    Raises
+    ------
+    CdrError
+        If the encapsulation is not little-endian CDR, a length field runs past the end,
+        a string is not NUL-terminated UTF-8, or more than :data:`TRAILING_BYTES` bytes
+        follow the message.
+
+    """
+    if len(buf) < 4:
+        raise CdrError(f"JointState: message of {len(buf)} bytes is shorter than its CDR header")
+    _check_header(buf, "JointState")
+    c = _Cursor(buf)
+    sec, nanosec = c.take("iI", 4, "header.stamp")
+    frame_id = c.string("header.frame_id")
+    names = tuple(c.string(f"name[{i}]") for i in range(c.count("name")))
+    arrays: dict[str, tuple[float, ...]] = {}
+    for what in JOINT_STATE_ARRAYS:
+        n = c.count(what)
+        arrays[what] = c.take(f"{n}d", 8, what) if n else ()
+    extra = len(c.buf) - c.pos
+    if extra > TRAILING_BYTES:
+        raise CdrError(f"JointState: {extra} bytes after the message (at most {TRAILING_BYTES} expected)")
+    return JointStateMessage(sec, nanosec, frame_id, names, **arrays)
+
+
+class JointStateLayout:
+    """The fixed CDR layout of the rig's JointState messages for given axes, field and ``Ts``.
+
+    Every sample message of one topic has the same names, the same array lengths, so the
+    same bytes outside the stamp and the values: one ``struct`` format encodes and decodes
+    a message, one structured dtype many (docs/any_stage.md, "Messages of the rig").
+
+    Parameters
+    ----------
+    names : tuple of str
+        ``name`` of every message: the plan's axes (1 or more, distinct, non-empty, no NUL).
+    field : {"position", "effort"}
+        The array holding the values (``len(names)`` of them); the other two are empty.
+    sample_time_ns : int
+        Sample time ``Ts`` in nanoseconds: message ``k`` is stamped ``k * Ts``.
+
+    Attributes
+    ----------
+    names, field, sample_time_ns
+        As given.
+    n : int
+        Number of channels, ``len(names)``.
+    size : int
+        Bytes of one message.
+    template : bytes
+        A message with stamp 0 and values 0 (zero padding).
+    fields : numpy.dtype
+        Structured dtype of itemsize :attr:`size` with the parts that vary: ``sec`` (<i4),
+        ``nanosec`` (<u4) and ``values`` (``(n,)`` <f8), for
+        :class:`rcrid_nodes.mcap_blocks.FieldPayload`.
+
+    Raises
+    ------
+    CdrError
+        On empty, duplicate or non-string names, an unknown field or a bad sample time.
+
+    Examples
+    --------
+    >>> lay = JointStateLayout(("x", "y"), "position", 400_000)
+    >>> lay.size, lay.decode(lay.encode(2500, [1.0, -2.0]))
+    (68, (2500, (1.0, -2.0)))
+
+    """
+
+    def __init__(
+        self, names: Sequence[str], field: str, sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS
+    ) -> None:
+        names = tuple(names)
+        if not names or not all(isinstance(a, str) and a and "\x00" not in a for a in names):
+            raise CdrError(f"JointState names must be 1 or more non-empty strings without NUL, got {names!r}")
+        if len(set(names)) != len(names):
+            raise CdrError(f"JointState names must be distinct, got {names!r}")
+        if field not in JOINT_STATE_FIELDS:
+            raise CdrError(f"JointState field {field!r} not in {JOINT_STATE_FIELDS}")
+        self.names, self.field, self.n = names, field, len(names)
+        self.sample_time_ns = _check_ts(sample_time_ns)
+        self._k_max = _k_max(self.sample_time_ns)
+
+        # the message as a struct format: constant segments ("<n>s", checked by the
+        # decoders), padding ("<n>x", ignored), the stamp and the values
+        msg = bytearray(_ENCAPSULATION + bytes(8))  # header and stamp; values stay 0
+        fmt = ["<2s2xiI"]  # encapsulation kind, options (ignored), stamp
+        const: list[bytes] = []
+        checked = [range(0, 2)]
+        start = len(msg)  # of the constant segment being built
+
+        def close() -> None:
+            nonlocal start
+            if len(msg) > start:
+                fmt.append(f"{len(msg) - start}s")
+                const.append(bytes(msg[start:]))
+                checked.append(range(start, len(msg)))
+            start = len(msg)
+
+        def align(size: int) -> None:
+            nonlocal start
+            pad = -(len(msg) - 4) % size
+            if pad:
+                close()
+                fmt.append(f"{pad}x")
+                msg.extend(bytes(pad))
+                start = len(msg)
+
+        msg.extend(_U32.pack(1) + b"\x00")  # frame_id ""
+        align(4)
+        msg.extend(_U32.pack(self.n))
+        for a in names:
+            align(4)
+            text = a.encode("utf-8") + b"\x00"
+            msg.extend(_U32.pack(len(text)) + text)
+        for what in JOINT_STATE_ARRAYS:
+            align(4)
+            msg.extend(_U32.pack(self.n if what == field else 0))
+            if what == field:
+                align(8)
+                close()
+                values_at, n_head = len(msg), len(const)
+                fmt.append(f"{self.n}d")
+                msg.extend(bytes(8 * self.n))
+                start = len(msg)
+        close()
+        self._struct = struct.Struct("".join(fmt))
+        self.size = len(msg)
+        assert self._struct.size == self.size
+        self.template = bytes(msg)
+        self._head, self._tail = tuple(const[:n_head]), tuple(const[n_head:])
+        self._const = (b"\x00\x01", *const)
+        self._values = slice(3 + n_head, 3 + n_head + self.n)
+        self._values_at = values_at
+        self.fields = self._dtype(self.size)
+        self._checked = np.concatenate([np.arange(r.start, r.stop) for r in checked])
+        self._expected = np.frombuffer(self.template, np.uint8)[self._checked]
+
+    def _dtype(self, itemsize: int) -> np.dtype:
+        """The varying fields of a message stored in ``itemsize`` bytes (trailing bytes after)."""
+        return np.dtype(
+            {"names": ["sec", "nanosec", "values"], "formats": ["<i4", "<u4", ("<f8", (self.n,))],
+             "offsets": [4, 8, self._values_at], "itemsize": itemsize}
+        )
+
+    def __repr__(self) -> str:
+        return f"JointStateLayout({self.names!r}, {self.field!r}, {self.sample_time_ns})"
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, JointStateLayout):
+            return NotImplemented
+        return self._key() == other._key()
+
+    def _key(self) -> tuple[tuple[str, ...], str, int]:
+        return self.names, self.field, self.sample_time_ns
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    # ---- one message ------------------------------------------------------------------
+
+    def encode(self, k: int, values: Sequence[float]) -> bytes:
+        """Serialize sample ``k`` with its ``n`` values.
+
+        Parameters
+        ----------
+        k : int
+            Sample index; the stamp is ``k * Ts``.
+        values : sequence of float
+            The ``n`` values, in the order of :attr:`names`.
+
+        Returns
+        -------
+        bytes
+            The :attr:`size`-byte CDR message (zero padding).
+
+        Raises
+        ------
+        CdrError
+            If ``k`` is negative or its stamp overflows, or there are not ``n`` values.
+
+        """
+        sec, nanosec = _stamp(k, self.sample_time_ns)
+        try:
+            return self._struct.pack(b"\x00\x01", sec, nanosec, *self._head, *values, *self._tail)
+        except struct.error:
+            got = len(values) if hasattr(values, "__len__") else values
+            raise CdrError(
+                f"JointState {self.field}: expected {self.n} values ({', '.join(self.names)}), got {got!r}"
+            ) from None
+
+    def decode(self, buf: bytes) -> tuple[int, tuple[float, ...]]:
+        """Sample index and values of one message of this layout.
+
+        Parameters
+        ----------
+        buf : bytes
+            CDR message (padding, encapsulation options and up to :data:`TRAILING_BYTES`
+            trailing bytes are ignored).
+
+        Returns
+        -------
+        k : int
+            Sample index from the stamp.
+        values : tuple of float
+            The ``n`` values.
+
+        Raises
+        ------
+        CdrError
+            If the message is not of this layout; the message says what differs (names,
+            number of values, a non-empty array, frame id, encapsulation, stamp).
+
+        """
+        m = len(buf)
+        if self.size <= m <= self.size + TRAILING_BYTES:
+            t = self._struct.unpack_from(buf)
+            if t[:1] + t[3 : self._values.start] + t[self._values.stop :] == self._const:
+                return _stamp_to_k(t[1], t[2], "JointState", self.sample_time_ns), t[self._values]
+        raise CdrError(self._why(buf))
+
+    def _why(self, buf: bytes) -> str:
+        """What makes ``buf`` differ from this layout (the slow path of the decoders)."""
+        msg = parse_joint_state(buf)
+        prefix = f"JointState ({self.field} of {', '.join(self.names)})"
+        if msg.name != self.names:
+            return f"{prefix}: name is {list(msg.name)}, expected {list(self.names)}"
+        for what in JOINT_STATE_ARRAYS:
+            got = len(getattr(msg, what))
+            want = self.n if what == self.field else 0
+            if got != want:
+                return f"{prefix}: {what} has {got} values, expected {want}"
+        if msg.frame_id:
+            return f"{prefix}: header.frame_id is {msg.frame_id!r}, expected ''"
+        try:
+            _stamp_to_k(msg.sec, msg.nanosec, "JointState", self.sample_time_ns)
+        except CdrError as exc:
+            return f"{prefix}: {exc}"
+        return f"{prefix}: message of {len(buf)} bytes does not match the layout of {self.size}"
+
+    # ---- many messages ----------------------------------------------------------------
+
+    def encode_array(self, k: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """Serialize many samples at once.
+
+        Parameters
+        ----------
+        k : numpy.ndarray
+            ``(N,)`` integer sample indices.
+        values : numpy.ndarray
+            ``(N, n)`` values (float64).
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(N,)`` array of dtype :attr:`fields`; row ``i`` holds exactly the bytes of
+            ``encode(k[i], values[i])``, so ``.tobytes()`` is the concatenated messages.
+
+        Raises
+        ------
+        CdrError
+            If the shapes disagree, or a ``k`` is negative or its stamp overflows (the
+            position of the first bad one is named).
+
+        """
+        values = np.asarray(values, dtype=np.float64)
+        k = np.asarray(k)
+        if values.ndim != 2 or values.shape[1] != self.n or k.shape != (values.shape[0],):
+            raise CdrError(
+                f"JointState {self.field}: expected k of shape (N,) and values of shape (N, {self.n}),"
+                f" got {k.shape} and {values.shape}"
+            )
+        sec, nanosec = stamps_array(k, self.sample_time_ns)
+        fields = {"sec": sec, "nanosec": nanosec, "values": values}
+        return _from_template(k.size, self.fields, self.template, fields).view(self.fields)
+
+    def decode_array(self, joined: bytes, count: int) -> tuple[np.ndarray, np.ndarray]:
+        """Decode ``count`` concatenated messages of equal length (the vectorised kernel).
+
+        Parameters
+        ----------
+        joined : bytes
+            ``count * L`` bytes, ``L`` from :attr:`size` to ``size + TRAILING_BYTES``.
+        count : int
+            Number of messages.
+
+        Returns
+        -------
+        k : numpy.ndarray
+            ``(count,)`` int64 sample indices.
+        values : numpy.ndarray
+            ``(count, n)`` float64 values.
+
+        Raises
+        ------
+        CdrError
+            If the size does not match or a message is not of this layout (position and
+            what differs named).
+
+        """
+        if count == 0:
+            if len(joined):
+                raise CdrError(f"JointState: {len(joined)} bytes for 0 messages")
+            return np.zeros(0, np.int64), np.zeros((0, self.n))
+        length, rem = divmod(len(joined), count)
+        if rem or not self.size <= length <= self.size + TRAILING_BYTES:
+            raise CdrError(
+                f"JointState: {len(joined)} bytes are not {count} messages of {self.size} bytes"
+                f" ({self.field} of {', '.join(self.names)})"
+            )
+        raw = np.frombuffer(joined, np.uint8).reshape(count, length)
+        ok = (raw[:, self._checked] == self._expected).all(axis=1)
+        a = np.frombuffer(joined, self.fields if length == self.size else self._dtype(length), count)
+        k, on_grid = _stamps_to_k(a["sec"], a["nanosec"], self.sample_time_ns)
+        ok &= on_grid
+        if not ok.all():
+            i = int(np.flatnonzero(~ok)[0])
+            try:
+                self.decode(joined[i * length : (i + 1) * length])
+            except CdrError as exc:
+                raise CdrError(f"message {i}: {exc}") from None
+            raise CdrError(f"message {i}: does not match the JointState layout")  # unreachable
+        return k, a["values"].copy()
+
+    def decode_many(self, bufs: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
+        """Decode many messages of this layout at once.
+
+        Parameters
+        ----------
+        bufs : sequence of bytes
+            Serialized messages.
+
+        Returns
+        -------
+        k : numpy.ndarray
+            ``(N,)`` int64 sample indices.
+        values : numpy.ndarray
+            ``(N, n)`` float64 values.
+
+        Raises
+        ------
+        CdrError
+            As :meth:`decode`; the message names the position of the first bad message.
+
+        Notes
+        -----
+        Messages of one length are joined and decoded by :meth:`decode_array` (one numpy
+        pass); otherwise each is decoded by :meth:`decode`, which names the odd one.
+
+        """
+        lengths = set(map(len, bufs))
+        if len(lengths) <= 1:
+            return self.decode_array(b"".join(bufs), len(bufs))
+        k = np.empty(len(bufs), dtype=np.int64)
+        values = np.empty((len(bufs), self.n))
+        for i, b in enumerate(bufs):
+            try:
+                k[i], values[i] = self.decode(b)
+            except CdrError as exc:
+                raise CdrError(f"message {i}: {exc}") from None
+        return k, values
