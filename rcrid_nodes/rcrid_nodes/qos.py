@@ -1,12 +1,40 @@
-"""Topic names, message types and QoS profiles of the experiment rig (docs/design.md).
+"""The rig's QoS profiles as rclpy ``QoSProfile`` objects (docs/design.md).
 
-Every node and the recorder take topic names and QoS from here, so a publisher and its
-subscribers can never disagree on reliability, depth or durability.
+Topic names, message types and which profile each topic uses are in the one table of
+:mod:`rcrid_nodes.topics`; the policies of the profiles are in :data:`rcrid_nodes.topics.QOS`.
+This module builds the rclpy profiles from there, so a publisher and its subscribers can
+never disagree on reliability, depth or durability. The topic-name constants and the
+dicts below are derived from the table and stay importable from here.
 """
 
 from __future__ import annotations
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from rcrid_nodes import topics as _topics
+
+_HISTORY = {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP_ALL}
+_RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
+_DURABILITY = {"transient_local": DurabilityPolicy.TRANSIENT_LOCAL, "volatile": DurabilityPolicy.VOLATILE}
+
+
+def profile(name: str) -> QoSProfile:
+    """The rclpy profile of a named QoS of :data:`rcrid_nodes.topics.QOS`.
+
+    Raises
+    ------
+    KeyError
+        If ``name`` is not a profile of the table.
+    """
+    spec = _topics.QOS[name]
+    kwargs = {"depth": spec.depth} if spec.history == "keep_last" else {}
+    return QoSProfile(
+        history=_HISTORY[spec.history],
+        reliability=_RELIABILITY[spec.reliability],
+        durability=_DURABILITY[spec.durability],
+        **kwargs,
+    )
+
 
 #: Sample streams: reliable, keep-last 5000 (2 s at 2.5 kHz), transient-local.  Deep enough
 #: that a subscriber (the recorder) may lag by two seconds without losing a sample; the
@@ -17,58 +45,13 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 #: independently, and a volatile reader that matches the writer a moment later skips what
 #: was sent before (seen here: the controller missing y[0] under load, a lockstep deadlock).
 #: A transient-local reader fetches those first samples from the writer's history instead.
-EXPERIMENT_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=5000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+EXPERIMENT_QOS = profile("experiment")
 
 #: Latched descriptions (plan, controller, results): the last message reaches late joiners.
-LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+LATCHED_QOS = profile("latched")
 
 #: Status / diagnostics: reliable, shallow, volatile.
-STATUS_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
-
-TOPIC_CLOCK = "/clock"
-TOPIC_Y = "/stage/y"
-TOPIC_U = "/stage/u"
-TOPIC_R1 = "/excitation/r1"
-TOPIC_R2 = "/excitation/r2"
-TOPIC_PLAN = "/experiment/plan"
-TOPIC_CEXP = "/controller/cexp"
-TOPIC_STATUS = "/recorder/status"
-
-#: One message per sample on these topics (index k from the stamp).
-SAMPLE_TOPICS: tuple[str, ...] = (TOPIC_Y, TOPIC_U, TOPIC_R1, TOPIC_R2)
-
-#: Every topic the recorder writes: name -> ROS type name.
-RECORDED_TOPICS: dict[str, str] = {
-    TOPIC_Y: "geometry_msgs/msg/PointStamped",
-    TOPIC_U: "geometry_msgs/msg/Vector3Stamped",
-    TOPIC_R1: "geometry_msgs/msg/Vector3Stamped",
-    TOPIC_R2: "geometry_msgs/msg/PointStamped",
-    TOPIC_CLOCK: "rosgraph_msgs/msg/Clock",
-    TOPIC_PLAN: "std_msgs/msg/String",
-    TOPIC_CEXP: "std_msgs/msg/String",
-}
-
-#: QoS each recorded topic is published with (written to the bag's offered_qos_profiles).
-TOPIC_QOS: dict[str, QoSProfile] = {
-    name: (LATCHED_QOS if name in (TOPIC_PLAN, TOPIC_CEXP) else EXPERIMENT_QOS)
-    for name in RECORDED_TOPICS
-}
-
+STATUS_QOS = profile("status")
 
 #: Readers that only listen (recorder, identification node, anything replayed to) keep
 #: every sample: a keep-last reader that falls more than its depth behind (a stalled
@@ -76,16 +59,29 @@ TOPIC_QOS: dict[str, QoSProfile] = {
 #: gone (measured: 40002 messages at full speed to a reader stalled 1.5 s, 14 % lost); a
 #: keep-all reader is never overwritten, the reliable writer resends what it refused.
 #: History is not part of QoS compatibility, so these readers match the same writers.
-LISTENER_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_ALL,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+LISTENER_QOS = profile("listener")
+
+TOPIC_CLOCK = _topics.by_role("clock").name
+TOPIC_Y = _topics.by_role("y").name
+TOPIC_U = _topics.by_role("u").name
+TOPIC_R1 = _topics.by_role("r1").name
+TOPIC_R2 = _topics.by_role("r2").name
+TOPIC_PLAN = _topics.by_role("plan").name
+TOPIC_CEXP = _topics.by_role("controller").name
+TOPIC_STATUS = _topics.by_role("status").name
+
+#: One message per sample on these topics (index k from the stamp): y, u, r1, r2.
+SAMPLE_TOPICS: tuple[str, ...] = tuple(t.name for t in _topics.SAMPLES)
+
+#: Every topic the recorder writes: name -> ROS type name.
+RECORDED_TOPICS: dict[str, str] = {t.name: t.msgtype for t in _topics.RECORDED}
+
+#: QoS each recorded topic is published with (written to the bag's offered_qos_profiles).
+TOPIC_QOS: dict[str, QoSProfile] = {t.name: profile(t.qos) for t in _topics.RECORDED}
 
 #: QoS a listening reader subscribes each recorded topic with.
 READER_QOS: dict[str, QoSProfile] = {
-    name: (LATCHED_QOS if name in (TOPIC_PLAN, TOPIC_CEXP) else LISTENER_QOS)
-    for name in RECORDED_TOPICS
+    t.name: (LATCHED_QOS if t.is_latched else LISTENER_QOS) for t in _topics.RECORDED
 }
 
 
