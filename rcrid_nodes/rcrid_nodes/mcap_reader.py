@@ -231,8 +231,14 @@ def _scan_records(
     channels: dict[int, _Channel],
     data: dict[int, list[bytes]],
     where: str,
+    order: list[tuple[int, int]] | None = None,
 ) -> None:
-    """Collect the message bytes of the records in ``rec`` per channel (the hot loop)."""
+    """Collect the message bytes of the records in ``rec`` per channel (the hot loop).
+
+    The one record loop of the reader: the whole-file scan, the streaming reader and the
+    replay all walk records through it. ``order``, when given, receives ``(log_time,
+    channel id)`` of every message in record order (the replay's interleaving).
+    """
     unpack = _REC_CH.unpack_from
     pos, n = 0, len(rec)
     while pos < n:
@@ -248,6 +254,8 @@ def _scan_records(
                 raise CorruptBagError(
                     f"{where}: message on channel {cid}, which was never declared"
                 ) from None
+            if order is not None:
+                order.append((_U64.unpack_from(rec, start + 6)[0], cid))
         elif op == _OP_CHANNEL:
             _parse_channel(rec, start, schemas, channels, data, where)
         elif op == _OP_SCHEMA:
@@ -538,7 +546,6 @@ def _iter_file(
     state: dict[str, Any] = {}
     schemas: dict[int, str] = {}
     channels: dict[int, _Channel] = {}
-    data: dict[int, list[bytes]] = {}
     try:
         records = list(_walk(buf, path, state))
         spans = [struct.unpack_from("<QQ", buf, start) for op, start, _, _ in records if op == _OP_CHUNK]
@@ -553,26 +560,16 @@ def _iter_file(
                 rec = buf[start - 9 : end]
             else:
                 continue
+            data = {cid: [] for cid in channels}
+            order: list[tuple[int, int]] = []
+            _scan_records(rec, schemas, channels, data, where, order)
+            payloads = {cid: iter(lst) for cid, lst in data.items()}
             msgs: list[tuple[int, int, str, bytes]] = []
-            pos, n = 0, len(rec)
-            while pos < n:
-                op2, ln = _REC.unpack_from(rec, pos)
-                s, e = pos + 9, pos + 9 + ln
-                if e > n:
-                    raise CorruptBagError(f"{where}: record at offset {pos} overruns the chunk")
-                if op2 == _OP_MESSAGE:
-                    cid, _, log_time = struct.unpack_from("<HIQ", rec, s)
-                    ch = channels.get(cid)
-                    if ch is None:
-                        raise CorruptBagError(f"{where}: message on channel {cid}, which was never declared")
-                    if wanted is None or ch.topic in wanted:
-                        msgs.append((log_time, seq, ch.topic, rec[s + _MSG_DATA : e]))
-                        seq += 1
-                elif op2 == _OP_CHANNEL:
-                    _parse_channel(rec, s, schemas, channels, data, where)
-                elif op2 == _OP_SCHEMA:
-                    _parse_schema(rec, s, schemas, where)
-                pos = e
+            for log_time, cid in order:
+                payload, topic = next(payloads[cid]), channels[cid].topic
+                if wanted is None or topic in wanted:
+                    msgs.append((log_time, seq, topic, payload))
+                    seq += 1
             if overlapping:
                 pending.extend(msgs)
                 continue
