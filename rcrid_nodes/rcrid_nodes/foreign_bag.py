@@ -57,14 +57,15 @@ from rcrid_nodes.errors import (
 )
 from rcrid_nodes.lti import sample_time_ns
 from rcrid_nodes.topic_map import RoleSpec, TopicMap
+from rcrid_nodes.topics import by_role
 
 __all__ = ["read_foreign_bag"]
 
 #: Storage plugins and serialization formats read (what ``rosbags`` reads of rosbag2).
 STORAGES = ("mcap", "sqlite3")
 SERIALIZATION = "cdr"
-#: rcrid's topics of the references, the keys of the plan's excitation columns.
-_REFERENCE_TOPIC = {"r1": "/excitation/r1", "r2": "/excitation/r2"}
+#: rcrid's topics of the references (the keys of the plan's excitation columns).
+_REFERENCE_TOPIC = {role: by_role(role).name for role in ("r1", "r2")}
 
 
 @dataclass
@@ -421,7 +422,7 @@ def read_foreign_bag(
             if why:
                 raise PlanMismatchError(_in_map_terms(why, names))
     try:
-        _check_steady_state(label, plan, {"/stage/y": signals["y"], "/stage/u": signals["u"]}, n)
+        _check_steady_state(label, plan, {by_role(r).name: signals[r] for r in ("y", "u")}, n)
     except PlanMismatchError as exc:
         raise type(exc)(_in_map_terms(str(exc), names)) from None
     fields: dict[str, Any] = {"y": signals["y"], "u": signals["u"]}
@@ -439,9 +440,8 @@ def read_foreign_bag(
 def _in_map_terms(text: str, names: dict[str, str]) -> str:
     """A contract message of :mod:`rcrid_nodes.bag` with the bag's topics instead of rcrid's."""
     text = text.replace(f"the plan on {PLAN_TOPIC}", "the plan")
-    for role, topic in {"y": "/stage/y", "u": "/stage/u", **_REFERENCE_TOPIC}.items():
-        if role in names:
-            text = text.replace(topic, names[role])
+    for role, name in names.items():
+        text = text.replace(by_role(role).name, name)
     return text
 
 

@@ -29,10 +29,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rcrid_nodes.bag import CONTROLLER_TOPIC, PLAN_TOPIC
 from rcrid_nodes.config_io import load_yaml_file, parse_yaml_text, short_repr
 from rcrid_nodes.errors import SampleTimeError, TopicMapError
 from rcrid_nodes.lti import check_sample_time
+from rcrid_nodes.topics import SAMPLE_ROLES, by_role
 
 __all__ = [
     "INDEX_METHODS",
@@ -47,7 +47,7 @@ __all__ = [
 
 #: Roles of the recording contract; ``y`` and ``u`` are required, ``r1`` / ``r2`` optional
 #: (the plan gives them).
-ROLES = ("y", "u", "r1", "r2")
+ROLES = SAMPLE_ROLES
 REQUIRED_ROLES = ("y", "u")
 #: How the sample index of a message is recovered.
 INDEX_METHODS = ("stamp", "counter", "log_time")
@@ -56,6 +56,8 @@ DEFAULT_STAMP_TOLERANCE = 0.25
 #: Default tolerance of ``log_time``: receive times are only nearest-sample (0.5 Ts is the
 #: loosest that still defines ``k``; gaps and duplicates are then what is refused).
 DEFAULT_LOG_TIME_TOLERANCE = 0.5
+#: Default ``plan_topic`` / ``controller_topic``: rcrid's rig's.
+PLAN_TOPIC, CONTROLLER_TOPIC = by_role("plan").name, by_role("controller").name
 #: Largest accepted topic map file [bytes].
 MAX_TOPIC_MAP_BYTES = 100_000
 
