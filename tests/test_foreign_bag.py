@@ -70,6 +70,7 @@ class Rig:
     r1: bool = True                 # record r1 on /rig/r1
     idle_before: int = 0            # samples published before sample 0
     latched: bool = False           # plan and controller on /experiment/plan, /controller/cexp
+    idle_after: int = IDLE_AFTER    # samples published after the last one
 
 
 def write_foreign_bag(path: Path, record, rig: Rig | None = None, seed: int = 11) -> Path:
@@ -87,7 +88,7 @@ def write_foreign_bag(path: Path, record, rig: Rig | None = None, seed: int = 11
     rng = np.random.default_rng(seed)
     n = record.n_samples
     y, u, r1 = np.asarray(record.y), np.asarray(record.u), np.asarray(record.r1)
-    rows = np.arange(-rig.idle_before, n + IDLE_AFTER)
+    rows = np.arange(-rig.idle_before, n + rig.idle_after)
     at = np.clip(rows, 0, n - 1)  # idle: the loop holds its first / last values
     stamp = T_START_NS + np.rint(rows * ts_ns + rng.uniform(-rig.jitter_s, rig.jitter_s, rows.size) * 1e9)
     lat = rng.uniform(*rig.latency_s, (3, rows.size)) * 1e9
@@ -270,6 +271,26 @@ def test_clock_faults_are_named(truth, tmp_path: Path, rig: Rig, error, words) -
         _read(bag, truth)
     for w in words:
         assert w in str(info.value), str(info.value)
+
+
+def test_run_stopped_early(truth, tmp_path: Path) -> None:
+    """A recording that ends before the plan: refused, or cut to the samples present on request."""
+    from rcrid_nodes.bag import ExperimentRecord
+    from rcrid_nodes.errors import IndexRangeMismatchError, TruncatedBagWarning
+
+    _d, record, *_ = truth
+    n = 6000
+    cut = ExperimentRecord(plan=record.plan, controller=record.controller, k=record.k[:n],
+                           y=record.y[:n], u=record.u[:n], r1=record.r1[:n], r2=record.r2[:n], source="x")
+    bag = write_foreign_bag(tmp_path / "stopped", cut, Rig(idle_after=0))
+    with pytest.raises(IndexRangeMismatchError, match=r"the plan has 9000 samples, the bag holds "
+                                                      r"/joint_states \(y\) 0\.\.5999"):
+        _read(bag, truth)
+    with pytest.warns(TruncatedBagWarning):
+        got = _read(bag, truth, allow_truncated=True)
+    assert got.n_samples == n
+    np.testing.assert_array_equal(got.y, record.y[:n])
+    np.testing.assert_array_equal(got.r2, record.r2[:n])
 
 
 def test_recorded_reference_must_be_the_plans(truth, tmp_path: Path) -> None:
