@@ -32,7 +32,7 @@ from rcrid_nodes.bag import (
     write_record,
     write_record_per_message,
 )
-from rcrid_nodes.cdr import decode_clock, decode_xy_stamped
+from rcrid_nodes.cdr import JointStateLayout, decode_clock
 from rcrid_nodes.controller import cexp
 from rcrid_nodes.errors import (
     BagError,
@@ -54,6 +54,9 @@ from rcrid_nodes.mcap_blocks import (
     write_mcap,
 )
 from rcrid_nodes.plan import plan_from_dict
+from rcrid_nodes.topics import RECORDED, by_name
+
+RIG_TOPICS = {t.name: t.msgtype for t in RECORDED}
 
 FIELDS = {topic: field for topic, (_type, field) in SAMPLE_TOPICS.items()}
 # finite doubles that a lossy or re-rounding writer would change: signed zero, subnormals, extremes
@@ -213,13 +216,15 @@ def _mcap_view(path: Path) -> dict:
     }
 
 
-@pytest.mark.parametrize("compression", ["zstd", "lz4", None])
-def test_mcap_reader_sees_the_same_bag(tmp_path, compression):
-    old, new = write_pair(tmp_path, skip=SKIPS, chunk_size=2048, compression=compression)
+@pytest.mark.parametrize(("compression", "legacy"), [("zstd", False), ("lz4", False), (None, False),
+                                                     ("zstd", True)])
+def test_mcap_reader_sees_the_same_bag(tmp_path, compression, legacy):
+    old, new = write_pair(tmp_path, skip=SKIPS, chunk_size=2048, compression=compression, legacy=legacy)
     a, b = _mcap_view(mcap_file(old)), _mcap_view(mcap_file(new))
     assert b == a
     assert b["header"] == ("ros2", f"rcrid-bag; mcap-python/{mcap.__version__}")
-    assert {v[0] for v in b["schemas"].values()} == set(EXPERIMENT_TOPICS.values())
+    types = EXPERIMENT_TOPICS if legacy else RIG_TOPICS
+    assert {v[0] for v in b["schemas"].values()} == set(types.values())
     topics = {i: c[0] for i, c in b["channels"].items()}
     assert sorted(topics.values()) == sorted(EXPERIMENT_TOPICS)
     assert all(set(c[3]) == {"offered_qos_profiles", "topic_type_hash"} for c in b["channels"].values())
@@ -265,9 +270,13 @@ def test_rosbags_anyreader_sees_the_same_bag(tmp_path, compression):
             for c, _, raw in reader.messages():
                 if c.topic in decoded:
                     m = reader.deserialize(raw, c.msgtype)
-                    v = m.point if c.msgtype.endswith("PointStamped") else m.vector
+                    assert c.msgtype == "sensor_msgs/msg/JointState" and list(m.name) == ["x", "y"]
+                    assert m.header.frame_id == "" and m.velocity.size == 0
+                    field = by_name(c.topic).field
+                    other = "effort" if field == "position" else "position"
+                    assert getattr(m, other).size == 0
                     k = (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec) // TS_NS
-                    decoded[c.topic].append((k, v.x, v.y, v.z))
+                    decoded[c.topic].append((k, *getattr(m, field), 0.0))
             views.append((conns, msgs, decoded, reader.duration, reader.message_count))
     assert views[1][:2] == views[0][:2]
     conns, msgs, decoded, _, count = views[1]
@@ -324,7 +333,7 @@ def _present(bag: Path) -> set[tuple[str, int]]:
             if ch.topic == "/clock":
                 out.add((ch.topic, decode_clock(msg.data)))
             elif ch.topic in SAMPLE_TOPICS:
-                k = decode_xy_stamped(msg.data)[0]
+                k = JointStateLayout(("x", "y"), by_name(ch.topic).field).decode(msg.data)[0]
                 assert msg.log_time == msg.publish_time == k * TS_NS
                 out.add((ch.topic, k))
     return out

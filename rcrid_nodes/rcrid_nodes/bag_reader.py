@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from rcrid_nodes.cdr import XY_STAMPED_SIZE, decode_string, decode_xy_stamped_array
-from rcrid_nodes.errors import CdrError, CorruptBagError, PlanMismatchError
+from rcrid_nodes.cdr import decode_string
+from rcrid_nodes.errors import BagError, CdrError, CorruptBagError, PlanMismatchError
 from rcrid_nodes.mcap_reader import (
     _OP_CHANNEL,
     _OP_CHUNK,
@@ -40,6 +40,7 @@ from rcrid_nodes.record import (
     ExperimentRecord,
     PlannedExcitation,
     PlannedSignal,
+    plan_axes,
 )
 from rcrid_nodes.recording import (
     CONTROLLER_TOPIC,
@@ -50,8 +51,10 @@ from rcrid_nodes.recording import (
     _common_range,
     _decode_samples,
     _parse_latched,
-    _require,
+    _require_sample,
+    sample_decoder,
 )
+from rcrid_nodes.topics import JOINT_STATE
 
 # --------------------------------------------------------------------------------------
 # Streaming read: chunk by chunk into preallocated arrays (issue 10)
@@ -64,16 +67,16 @@ class _IrregularBagError(Exception):
 
 
 class _Stored:
-    """Samples of one topic in a preallocated ``(capacity, 2)`` float64 array (grows if needed)."""
+    """Samples of one topic in a preallocated ``(capacity, n)`` float64 array (grows if needed)."""
 
-    def __init__(self, capacity: int) -> None:
-        self.xy = np.empty((max(capacity, 1), 2))
+    def __init__(self, capacity: int, width: int = 2) -> None:
+        self.xy = np.empty((max(capacity, 1), width))
         self.n = 0
 
     def put(self, xy: np.ndarray) -> None:
         m = len(xy)
         if self.n + m > len(self.xy):
-            grown = np.empty((max(2 * len(self.xy), self.n + m), 2))
+            grown = np.empty((max(2 * len(self.xy), self.n + m), self.xy.shape[1]))
             grown[: self.n] = self.xy[: self.n]
             self.xy = grown
         self.xy[self.n : self.n + m] = xy
@@ -97,9 +100,11 @@ class _Stream:
 class _StreamReader:
     """One pass over a bag, a record at a time: sample topics decoded into arrays.
 
-    The sample topics in ``store`` are kept (``(N, 2)`` float64, preallocated from the
+    The sample topics in ``store`` are kept (``(N, n)`` float64, preallocated from the
     metadata counts or the plan length), the others only checked and counted; r1 / r2 are
-    compared with the first plan on the way (``check_excitation``). Raises
+    compared with the first plan on the way (``check_excitation``). Sample messages are
+    decoded with the first plan's axes and sample time (:func:`sample_decoder`), those
+    before it kept as bytes until it comes. Raises
     :class:`_IrregularBagError` on anything the contract checks of the whole-file reader
     name (bad index, non-finite value, odd message, wrong type, malformed record): that
     reader then raises the named error.
@@ -115,7 +120,9 @@ class _StreamReader:
         self.counts: dict[str, list[Any]] = {}  # topic -> [type, messages]
         self.stored: dict[str, _Stored] = {}
         self.next_k = dict.fromkeys(SAMPLE_TOPICS, 0)
-        self.pending: list[tuple[str, int, np.ndarray]] = []  # r1 / r2 seen before the plan
+        self.before_plan: list[tuple[_Channel, list[bytes]]] = []  # samples seen before the plan
+        self.decoders: dict[str, Any] = {}
+        self.plan: Any = None
         self.excitation: PlannedExcitation | None = None
         self.plan_seen = False
         self.mismatch = ""  # first difference of r1 / r2 from the first plan
@@ -160,35 +167,36 @@ class _StreamReader:
             if ch.topic == PLAN_TOPIC and not self.plan_seen:
                 self._first_plan(msgs[0])
         elif ch.topic in SAMPLE_TOPICS:
-            if ch.msgtype != SAMPLE_TOPICS[ch.topic][0]:
-                raise _IrregularBagError(f"topic {ch.topic}: type")
-            self._samples(ch.topic, msgs)
+            if not self.plan_seen:
+                self.before_plan.append((ch, msgs))
+            else:
+                self._samples(ch, msgs)
 
     def _first_plan(self, msg: bytes) -> None:
         from rcrid_nodes.plan import Plan
 
         self.plan_seen = True
         try:
-            plan = Plan.from_json(decode_string(msg))
-        except ValueError:  # PlanError, CdrError: named by the final checks
-            plan = None
-        if plan is not None and self.check_excitation:
-            self.excitation = PlannedExcitation(plan)
-            for topic, k0, xy in self.pending:
-                self._check(topic, k0, xy)
-        self.pending.clear()
+            self.plan = Plan.from_json(decode_string(msg))
+        except ValueError:  # PlanError, CdrError: named by the whole-file reader
+            raise _IrregularBagError(f"{PLAN_TOPIC}: unreadable plan") from None
+        if self.check_excitation:
+            self.excitation = PlannedExcitation(self.plan)
+        for ch, msgs in self.before_plan:
+            self._samples(ch, msgs)
+        self.before_plan.clear()
 
     def _check(self, topic: str, k0: int, xy: np.ndarray) -> None:
         if not self.mismatch and self.excitation is not None:
             self.mismatch = self.excitation.mismatch(self.label, topic, k0, xy)
 
-    def _samples(self, topic: str, msgs: list[bytes]) -> None:
-        joined = b"".join(msgs)
-        if len(joined) != len(msgs) * XY_STAMPED_SIZE or set(map(len, msgs)) != {XY_STAMPED_SIZE}:
-            raise _IrregularBagError(f"topic {topic}: message size")
+    def _samples(self, ch: _Channel, msgs: list[bytes]) -> None:
+        topic = ch.topic
         try:
-            k, xy = decode_xy_stamped_array(joined, len(msgs))
-        except CdrError as exc:
+            decoder = self.decoders.get(topic) or self.decoders.setdefault(
+                topic, sample_decoder(self.label, topic, ch.msgtype, self.plan))
+            k, xy = decoder.decode_many(msgs)
+        except (CdrError, BagError) as exc:
             raise _IrregularBagError(str(exc)) from None
         k0 = self.next_k[topic]
         if k[0] != k0 or (k.size > 1 and not (np.diff(k) == 1).all()):
@@ -196,16 +204,12 @@ class _StreamReader:
         if not np.isfinite(xy).all():
             raise _IrregularBagError(f"topic {topic}: non-finite value")
         self.next_k[topic] = k0 + k.size
-        if topic in _REFERENCE_COLUMNS and self.check_excitation:
-            if self.excitation is not None:
-                self._check(topic, k0, xy)
-            elif not self.plan_seen:
-                self.pending.append((topic, k0, xy))
+        if topic in _REFERENCE_COLUMNS:
+            self._check(topic, k0, xy)
         if topic in self.store:
             if topic not in self.stored:
-                capacity = self.want_counts.get(topic) or (
-                    self.excitation.total if self.excitation is not None else 1 << 16)
-                self.stored[topic] = _Stored(capacity)
+                capacity = self.want_counts.get(topic) or int(self.plan.total_samples)
+                self.stored[topic] = _Stored(capacity, xy.shape[1])
             self.stored[topic].put(xy)
 
 
@@ -222,7 +226,8 @@ def _stream(
     cuts = [reader.read_file(path) for path in files]
     counts = {t: (v[0], v[1]) for t, v in reader.counts.items()}
     cut = _check_cut(label, cuts, reader.n_chunks, counts, meta, allow_truncated)
-    stored = {t: reader.stored.get(t, _Stored(0)) for t in store}
+    width = len(plan_axes(reader.plan)) if reader.plan is not None else 2
+    stored = {t: reader.stored.get(t, _Stored(0, width)) for t in store}
     return _Stream(reader.latched, counts, stored, reader.mismatch, cut)
 
 
@@ -236,13 +241,16 @@ def _read_whole(
 ) -> tuple[Any, Any, dict[str, np.ndarray], int]:
     """The whole-file reader: every message in memory, every contract violation named."""
     topics, cut = _read_topics(label, files, meta, allow_truncated)
+    for topic in SAMPLE_TOPICS:
+        _require_sample(label, topics, topic)
+    plan, controller = _parse_latched(label, topics)
     signals: dict[str, np.ndarray] = {}
     sizes: dict[str, int] = {}
-    for topic, (msgtype, _field) in SAMPLE_TOPICS.items():
-        k, xy = _decode_samples(label, topic, _require(label, topics, topic, msgtype))
+    for topic in SAMPLE_TOPICS:
+        msgtype, msgs = topics[topic]
+        k, xy = _decode_samples(label, topic, msgs, sample_decoder(label, topic, msgtype, plan))
         signals[topic] = xy
         sizes[topic] = k.size
-    plan, controller = _parse_latched(label, topics)
     n = _common_range(label, sizes, int(plan.total_samples), cut, allow_truncated)
     if check_excitation:
         excitation = PlannedExcitation(plan)
@@ -265,8 +273,10 @@ def _read_stream(
     """The streaming reader (:func:`_stream`), then the checks of :func:`_read_whole`."""
     store = ["/stage/y", "/stage/u"] + ([] if planned_reference else list(_REFERENCE_COLUMNS))
     s = _stream(label, files, meta, allow_truncated, store, check_excitation or planned_reference)
-    expected = {**{t: v[0] for t, v in SAMPLE_TOPICS.items()}, PLAN_TOPIC: STRING, CONTROLLER_TOPIC: STRING}
-    if any(s.counts.get(t, ("",))[0] != ty for t, ty in expected.items()) or not all(s.latched.values()):
+    types = {t: s.counts.get(t, ("",))[0] for t in (*SAMPLE_TOPICS, PLAN_TOPIC, CONTROLLER_TOPIC)}
+    if (any(types[t] not in (JOINT_STATE, legacy) for t, (legacy, _) in SAMPLE_TOPICS.items())
+            or types[PLAN_TOPIC] != STRING or types[CONTROLLER_TOPIC] != STRING
+            or not all(s.latched.values())):
         raise _IrregularBagError("a topic is missing, of another type or without a message")
     topics = {t: (STRING, msgs) for t, msgs in s.latched.items()}
     plan, controller = _parse_latched(label, topics)
@@ -315,7 +325,7 @@ def read_bag(
     Returns
     -------
     ExperimentRecord
-        Plan, controller and the ``(N, 2)`` signals, ``k = 0 .. N-1``.
+        Plan, controller and the ``(N, n)`` signals (``n`` axes of the plan), ``k = 0 .. N-1``.
 
     Raises
     ------
@@ -350,7 +360,7 @@ def read_bag(
     -----
     The bag is streamed: one record of the file at a time, each chunk decompressed and its
     sample messages decoded by one structured-dtype ``numpy.frombuffer`` pass straight into
-    preallocated ``(N, 2)`` arrays (the sample index gives the row), so memory is the
+    preallocated ``(N, n)`` arrays (the sample index gives the row), so memory is the
     signals kept plus one chunk. A bag that breaks the contract is read again whole by the
     reference reader, which names the violation.
 

@@ -27,9 +27,10 @@ from typing import Any
 import numpy as np
 import yaml
 
+from rcrid_nodes.cdr import JointStateLayout, sample_time_ns
 from rcrid_nodes.errors import BagError, BagExistsError, BagInputError, CdrError
 from rcrid_nodes.mcap_reader import METADATA_FILE, METADATA_VERSION
-from rcrid_nodes.record import ExperimentRecord
+from rcrid_nodes.record import ExperimentRecord, plan_axes, plan_sample_time
 from rcrid_nodes.recording import (
     CONTROLLER_TOPIC,
     EXPERIMENT_TOPICS,
@@ -37,7 +38,7 @@ from rcrid_nodes.recording import (
     SAMPLE_TOPICS,
     STRING,
 )
-from rcrid_nodes.topics import QOS, QosSpec
+from rcrid_nodes.topics import QOS, RECORDED, SAMPLES, QosSpec
 
 # --------------------------------------------------------------------------------------
 # QoS profiles as rosbag2 Jazzy records them (metadata version 9 spelling)
@@ -431,11 +432,14 @@ def write_record(
     chunk_size: int = DEFAULT_CHUNK_SIZE,
     compression: str | None = "zstd",
     qos: dict[str, str] | None = None,
+    legacy: bool = False,
 ) -> Path:
     """Write an experiment record as the rig's recorder would: one bag, every topic.
 
     Plan and controller on their latched topics at log time 0, then per sample ``k`` the
-    clock and the four sample topics stamped and logged at ``k * Ts``. Used to turn data
+    clock and the four sample topics stamped and logged at ``k * Ts`` (``Ts`` the plan's):
+    ``sensor_msgs/msg/JointState`` with ``name`` = the plan's axes, y / r2 in ``position``,
+    u / r1 in ``effort`` (docs/any_stage.md). Used to turn data
     simulated offline (or converted from elsewhere) into a bag ``read_bag`` reads back
     exactly.
 
@@ -443,7 +447,8 @@ def write_record(
     (same MCAP bytes, same ``metadata.yaml``), built more than 10 times faster: the message
     records of whole chunks are assembled with numpy by
     :func:`rcrid_nodes.mcap_blocks.write_mcap`, the CDR messages written into them as
-    constant bytes plus fields (:data:`rcrid_nodes.cdr.XY_STAMPED_FIELDS`: stamp, x, y).
+    constant bytes plus fields (:attr:`rcrid_nodes.cdr.JointStateLayout.fields`: stamp and
+    values).
 
     Parameters
     ----------
@@ -456,6 +461,10 @@ def write_record(
         ``topic`` one of :data:`SAMPLE_TOPICS`, ``k`` a sample index of the record.
     chunk_size, compression, qos
         As for :class:`BagWriter`.
+    legacy : bool
+        Write the sample topics as bags were written before JointState: PointStamped
+        (y, r2) and Vector3Stamped (u, r1), frame ``"stage"``, two axes (x, y). For tests
+        and tools that need such a bag; :func:`~rcrid_nodes.bag.read_bag` reads both.
 
     Returns
     -------
@@ -467,8 +476,9 @@ def write_record(
     BagExistsError
         If ``bag_dir`` already holds a bag.
     BagInputError
-        If the signals are not ``(N, 2)`` with ``N = len(record.k)``, a sample index is
-        negative or too large for a ROS stamp, or a ``skip`` entry is not a
+        If the signals are not ``(N, n)`` with ``N = len(record.k)`` and ``n`` the plan's
+        axes (2 for ``legacy``), the plan's sample time is not whole nanoseconds, a sample
+        index is negative or too large for a ROS stamp, or a ``skip`` entry is not a
         ``(sample topic, k)`` pair naming a sample of the record. Nothing is written then.
     BagError
         On an unknown compression or QoS profile.
@@ -476,8 +486,8 @@ def write_record(
     """
     from rcrid_nodes.mcap_blocks import Channel, Schema, write_mcap
 
-    layout = _bag_layout(bag_dir, EXPERIMENT_TOPICS, qos, compression)
-    groups, group, row = _record_messages(layout, record, skip)
+    layout = _bag_layout(bag_dir, _record_topics(legacy), qos, compression)
+    groups, group, row = _record_messages(layout, record, skip, legacy)
     schema_id = {msgtype: i + 1 for i, msgtype in enumerate(layout.definitions)}
     schemas = [
         Schema(schema_id[msgtype], msgtype, "ros2msg", definition.encode())
@@ -510,8 +520,31 @@ def write_record(
     return layout.bag_dir
 
 
+def _record_topics(legacy: bool) -> dict[str, str]:
+    """Topic -> type of a record's bag: the table's, or those of a bag before JointState."""
+    return dict(EXPERIMENT_TOPICS) if legacy else {t.name: t.msgtype for t in RECORDED}
+
+
+def _sample_layouts(
+    where: Path | str, plan: Any, legacy: bool
+) -> tuple[int, dict[str, JointStateLayout | None]]:
+    """``Ts`` in ns and per sample topic its JointState layout (None: legacy x, y message)."""
+    axes = plan_axes(plan)
+    try:
+        ts = sample_time_ns(plan_sample_time(plan))
+        if legacy:
+            if len(axes) != 2:
+                raise BagInputError(
+                    f"{where}: a legacy bag (PointStamped / Vector3Stamped) carries two axes (x, y), "
+                    f"the plan has {len(axes)}: {list(axes)}")
+            return ts, dict.fromkeys(SAMPLE_TOPICS)
+        return ts, {t.name: JointStateLayout(axes, str(t.field), ts) for t in SAMPLES}
+    except CdrError as exc:
+        raise BagInputError(f"{where}: record.plan: {exc}") from None
+
+
 def _record_messages(
-    layout: _BagLayout, record: ExperimentRecord, skip: Collection[tuple[str, int]]
+    layout: _BagLayout, record: ExperimentRecord, skip: Collection[tuple[str, int]], legacy: bool
 ) -> tuple[list[Any], np.ndarray, np.ndarray]:
     """Message groups and write order of :func:`write_record` (checked, nothing written).
 
@@ -528,10 +561,10 @@ def _record_messages(
         stamps_array,
     )
     from rcrid_nodes.controller import controller_to_json
-    from rcrid_nodes.lti import TS_NS
     from rcrid_nodes.mcap_blocks import FieldPayload, MessageGroup
 
     where = layout.bag_dir
+    ts, layouts = _sample_layouts(where, record.plan, legacy)
     try:
         k = np.asarray(record.k, dtype=np.int64)
     except (TypeError, ValueError) as exc:
@@ -540,23 +573,29 @@ def _record_messages(
         raise BagInputError(f"{where}: record.k must be 1-D, got shape {k.shape}")
     n = k.size
     try:
-        sec, nanosec = stamps_array(k)  # one stamp per sample, shared by the five topics
+        sec, nanosec = stamps_array(k, ts)  # one stamp per sample, shared by the five topics
     except CdrError as exc:
         raise BagInputError(f"{where}: record.k: {exc}") from None
-    t = k * TS_NS
+    t = k * ts
     payload: dict[str, FieldPayload] = {"/clock": FieldPayload(CLOCK_FIELDS, CLOCK_TEMPLATE,
                                                                {"sec": sec, "nanosec": nanosec})}
     for topic, (_type, field) in SAMPLE_TOPICS.items():
         values = np.asarray(getattr(record, field), dtype=float)
-        if values.shape != (n, 2):
+        lay = layouts[topic]
+        width = 2 if lay is None else lay.n
+        if values.shape != (n, width):
             raise BagInputError(
-                f"{where}: record.{field} ({topic}) has shape {values.shape}, expected ({n}, 2)"
+                f"{where}: record.{field} ({topic}) has shape {values.shape}, expected ({n}, {width})"
             )
-        payload[topic] = FieldPayload(
-            XY_STAMPED_FIELDS,
-            XY_STAMPED_TEMPLATE,
-            {"sec": sec, "nanosec": nanosec, "x": values[:, 0], "y": values[:, 1]},
-        )
+        if lay is None:
+            payload[topic] = FieldPayload(
+                XY_STAMPED_FIELDS,
+                XY_STAMPED_TEMPLATE,
+                {"sec": sec, "nanosec": nanosec, "x": values[:, 0], "y": values[:, 1]},
+            )
+        else:
+            payload[topic] = FieldPayload(
+                lay.fields, lay.template, {"sec": sec, "nanosec": nanosec, "values": values})
     latched = {
         PLAN_TOPIC: encode_string(record.plan.to_json()),
         CONTROLLER_TOPIC: encode_string(controller_to_json(record.controller)),
@@ -612,6 +651,8 @@ def write_record_per_message(
     bag_dir: str | os.PathLike[str],
     record: ExperimentRecord,
     skip: Collection[tuple[str, int]] = (),
+    *,
+    legacy: bool = False,
     **writer_options: Any,
 ) -> Path:
     """:func:`write_record` the way the recorder writes: one :meth:`BagWriter.write` per message.
@@ -627,6 +668,8 @@ def write_record_per_message(
         Plan, controller and signals.
     skip : collection of (topic, k)
         Sample messages to leave out; entries naming no message are ignored.
+    legacy : bool
+        As for :func:`write_record`.
     **writer_options
         Passed to :class:`BagWriter` (``chunk_size``, ``compression``, ``qos``).
 
@@ -638,18 +681,24 @@ def write_record_per_message(
     """
     from rcrid_nodes.cdr import encode_clock, encode_string, encode_xy_stamped
     from rcrid_nodes.controller import controller_to_json
-    from rcrid_nodes.lti import TS_NS
 
-    signals = [(topic, np.asarray(getattr(record, field), dtype=float))
+    ts, layouts = _sample_layouts(bag_dir, record.plan, legacy)
+
+    def encoder(lay: JointStateLayout | None) -> Any:
+        if lay is None:
+            return lambda k, v: encode_xy_stamped(k, float(v[0]), float(v[1]), ts)
+        return lambda k, v: lay.encode(k, v.tolist())
+
+    signals = [(topic, np.asarray(getattr(record, field), dtype=float), encoder(layouts[topic]))
                for topic, (_type, field) in SAMPLE_TOPICS.items()]
-    with BagWriter(bag_dir, EXPERIMENT_TOPICS, **writer_options) as w:
+    with BagWriter(bag_dir, _record_topics(legacy), **writer_options) as w:
         w.write(PLAN_TOPIC, 0, encode_string(record.plan.to_json()))
         w.write(CONTROLLER_TOPIC, 0, encode_string(controller_to_json(record.controller)))
         for i, k in enumerate(np.asarray(record.k, dtype=np.int64).tolist()):
-            t = k * TS_NS
-            w.write("/clock", t, encode_clock(k))
-            for topic, values in signals:
+            t = k * ts
+            w.write("/clock", t, encode_clock(k, ts))
+            for topic, values, encode in signals:
                 if (topic, k) not in skip:
-                    w.write(topic, t, encode_xy_stamped(k, float(values[i, 0]), float(values[i, 1])))
+                    w.write(topic, t, encode(k, values[i]))
     return Path(bag_dir)
 

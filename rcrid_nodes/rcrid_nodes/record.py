@@ -33,7 +33,7 @@ class ExperimentRecord:
     k : numpy.ndarray
         ``(N,)`` int64 sample index, contiguous ``0 .. N-1`` (checked).
     y, u, r1, r2 : numpy.ndarray
-        ``(N, 2)`` signals (x then y), read-only. With ``read_bag(...,
+        ``(N, n)`` signals, one column per axis of the plan (``plan.axes``), read-only. With ``read_bag(...,
         planned_reference=True)`` r1 and r2 are :class:`PlannedSignal` (array-like,
         ``x[a:b]`` and ``numpy.asarray(x)`` give arrays).
     source : str
@@ -55,6 +55,16 @@ class ExperimentRecord:
         """Number of samples ``N``."""
         return int(self.k.size)
 
+    @property
+    def sample_time(self) -> float:
+        """Sample time ``Ts`` [s]: the plan's."""
+        return float(plan_sample_time(self.plan))
+
+    @property
+    def n_axes(self) -> int:
+        """Number of axes ``n`` (columns of ``y, u, r1, r2``)."""
+        return int(np.shape(self.y)[1])
+
 
 
 # --------------------------------------------------------------------------------------
@@ -65,12 +75,30 @@ class ExperimentRecord:
 #: largest channel rms (the excitation node publishes the plan's float64 values, so they
 #: agree exactly; this leaves room for another FFT implementation's rounding).
 EXCITATION_RTOL = 1e-9
-#: Columns of each reference topic in :func:`rcrid_nodes.plan.plan_signal`'s array.
-_REFERENCE_COLUMNS = {"/excitation/r2": slice(0, 2), "/excitation/r1": slice(2, 4)}
+#: Block of each reference topic in :func:`rcrid_nodes.plan.plan_signal`'s ``(N, 2n)`` array
+#: ``r = [r2; r1]``: r2 in columns ``0 .. n-1``, r1 in ``n .. 2n-1``.
+_REFERENCE_COLUMNS = {"/excitation/r2": 0, "/excitation/r1": 1}
+
+
+def plan_axes(plan: Any) -> tuple[str, ...]:
+    """The axes of a plan (``("x", "y")`` for a plan object without ``axes``)."""
+    return tuple(getattr(plan, "axes", ("x", "y")))
+
+
+def plan_sample_time(plan: Any) -> float:
+    """The sample time of a plan [s] (4e-4 for a plan object without ``sample_time``)."""
+    return float(getattr(plan, "sample_time", 4e-4))
+
+
+def reference_columns(plan: Any, topic: str) -> slice:
+    """Columns of ``topic`` (``/excitation/r1`` or ``/excitation/r2``) in the plan signal."""
+    n = len(plan_axes(plan))
+    block = _REFERENCE_COLUMNS[topic]
+    return slice(block * n, (block + 1) * n)
 
 
 class PlannedExcitation:
-    """The plan's excitation ``[r2_x r2_y r1_x r1_y]`` at any sample range, computed on demand.
+    """The plan's excitation ``r = [r2; r1]`` (``Plan.channels``) at any range, computed on demand.
 
     Equal to :func:`rcrid_nodes.plan.plan_signal` (the same periods, the same signs), but
     from one period per experiment, so it costs memory in the period length, not in the
@@ -89,18 +117,21 @@ class PlannedExcitation:
         self.plan = plan
         self.total = int(plan.total_samples)
         self._starts = np.array([e.start_sample for e in plan.experiments], dtype=np.int64)
+        from rcrid_nodes.plan import CHANNELS
+
+        self.channels = tuple(getattr(plan, "channels", CHANNELS))
         self._periods: dict[int, tuple[np.ndarray, float]] = {}
 
     def _period(self, i: int) -> tuple[np.ndarray, float]:
-        """One period ``(N, 4)`` of experiment ``i`` and its comparison tolerance."""
+        """One period ``(N, 2n)`` of experiment ``i`` and its comparison tolerance."""
         if i not in self._periods:
-            from rcrid_nodes.plan import CHANNELS, multisine_period
+            from rcrid_nodes.plan import multisine_period
 
             e = self.plan.experiments[i]
-            one = np.zeros((e.period_samples, len(CHANNELS)))
+            one = np.zeros((e.period_samples, len(self.channels)))
             amps = e.line_amplitudes()
             for channel, sign in zip(e.excite, e.signs, strict=True):
-                one[:, CHANNELS.index(channel)] = sign * multisine_period(
+                one[:, self.channels.index(channel)] = sign * multisine_period(
                     np.asarray(e.lines), amps, e.phases(channel), e.period_samples)
             tol = EXCITATION_RTOL * float(np.sqrt(np.mean(one**2, axis=0)).max())
             if len(self._periods) >= self._CACHE:
@@ -120,7 +151,7 @@ class PlannedExcitation:
 
     def values(self, k0: int, k1: int, columns: slice = slice(None)) -> np.ndarray:
         """The planned excitation for ``k0 <= k < k1`` (zero outside the plan)."""
-        width = len(range(4)[columns])
+        width = len(range(len(self.channels))[columns])
         out = np.zeros((max(k1 - k0, 0), width))
         for i, a, b in self.segments(k0, k1):
             one, _ = self._period(i)
@@ -130,7 +161,7 @@ class PlannedExcitation:
 
     def mismatch(self, label: Path, topic: str, k0: int, xy: np.ndarray) -> str:
         """Why the recorded ``xy`` of ``topic`` at ``k0, k0 + 1, ...`` is not the plan's ("" if it is)."""
-        columns = _REFERENCE_COLUMNS[topic]
+        columns = reference_columns(self.plan, topic)
         for i, a, b in self.segments(k0, k0 + len(xy)):
             _, tol = self._period(i)
             rec = xy[a - k0 : b - k0]
@@ -151,7 +182,7 @@ class PlannedExcitation:
 
 
 class PlannedSignal:
-    """A read-only ``(n, 2)`` reference signal of a record, generated from the plan on demand.
+    """A read-only ``(N, n)`` reference signal of a record, generated from the plan on demand.
 
     What :func:`read_bag` returns as ``r1`` / ``r2`` with ``planned_reference=True``: the
     recorded values were checked equal to the plan's multisine (:data:`EXCITATION_RTOL`),
@@ -165,7 +196,7 @@ class PlannedSignal:
     topic : str
         ``"/excitation/r1"`` or ``"/excitation/r2"``.
     n : int
-        Number of samples.
+        Number of samples ``N``.
 
     """
 
@@ -174,8 +205,8 @@ class PlannedSignal:
 
     def __init__(self, excitation: PlannedExcitation, topic: str, n: int) -> None:
         self._excitation = excitation
-        self._columns = _REFERENCE_COLUMNS[topic]
-        self.shape = (int(n), 2)
+        self._columns = reference_columns(excitation.plan, topic)
+        self.shape = (int(n), self._columns.stop - self._columns.start)
 
     def __len__(self) -> int:
         return self.shape[0]
@@ -183,7 +214,7 @@ class PlannedSignal:
     @property
     def size(self) -> int:
         """Number of values."""
-        return 2 * self.shape[0]
+        return self.shape[0] * self.shape[1]
 
     def __getitem__(self, key: Any) -> np.ndarray:
         rows, rest = (key[0], key[1:]) if isinstance(key, tuple) and key else (key, ())

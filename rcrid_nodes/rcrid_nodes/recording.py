@@ -11,17 +11,13 @@ from __future__ import annotations
 
 import json
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from rcrid_nodes.cdr import (
-    XY_STAMPED_SIZE,
-    decode_string,
-    decode_xy_stamped_array,
-    decode_xy_stamped_many,
-)
+from rcrid_nodes.cdr import JointStateLayout, decode_string, decode_xy_stamped_many, sample_time_ns
 from rcrid_nodes.errors import (
     BagError,
     CdrError,
@@ -33,7 +29,8 @@ from rcrid_nodes.errors import (
     TruncatedBagWarning,
     WrongMessageTypeError,
 )
-from rcrid_nodes.topics import RECORDED, SAMPLES, STRING, by_role
+from rcrid_nodes.record import plan_axes, plan_sample_time
+from rcrid_nodes.topics import JOINT_STATE, RECORDED, SAMPLES, STRING, by_name, by_role
 
 #: Sample topics of a bag written before JointState (two axes ``x, y``): topic ->
 #: (message type, ExperimentRecord field). From :data:`rcrid_nodes.topics.TOPICS`.
@@ -55,6 +52,13 @@ def _require(
     if have_type != msgtype:
         raise WrongMessageTypeError(f"{label}: topic {topic} has type {have_type}, expected {msgtype}")
     return msgs
+
+
+def _require_sample(label: Path, topics: dict[str, tuple[str, list[bytes]]], topic: str) -> None:
+    """Raise :class:`MissingTopicError` if the sample topic ``topic`` is not in the bag."""
+    if topic not in topics:
+        have = ", ".join(f"{t} ({v[0]})" for t, v in sorted(topics.items())) or "no topics"
+        raise MissingTopicError(f"{label}: topic {topic} ({JOINT_STATE}) missing; the bag has {have}")
 
 
 def _check_index(label: Path, topic: str, k: np.ndarray) -> None:
@@ -85,14 +89,81 @@ def _check_index(label: Path, topic: str, k: np.ndarray) -> None:
         raise SampleIndexError(f"{label}: topic {topic}: {what}")
 
 
-def _decode_samples(label: Path, topic: str, msgs: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
-    n = len(msgs)
-    joined = b"".join(msgs)
+class LegacyXYDecoder:
+    """Decoder of the PointStamped / Vector3Stamped samples of a bag written before JointState.
+
+    Those bags carry two axes (``x, y``); the stamps are ``k * Ts`` at the plan's ``Ts``.
+
+    Parameters
+    ----------
+    sample_time_ns : int
+        The plan's ``Ts`` in nanoseconds.
+
+    """
+
+    n = 2
+
+    def __init__(self, sample_time_ns: int) -> None:
+        self.sample_time_ns = sample_time_ns
+
+    def decode_many(self, msgs: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray]:
+        """``(k, values (N, 2))`` of the messages (:func:`rcrid_nodes.cdr.decode_xy_stamped_many`)."""
+        return decode_xy_stamped_many(msgs, self.sample_time_ns)
+
+
+def sample_decoder(label: Path, topic: str, msgtype: str, plan: Any) -> JointStateLayout | LegacyXYDecoder:
+    """The decoder of a sample topic's messages, for the type the bag gives it and the plan.
+
+    Parameters
+    ----------
+    label : Path
+        The bag, for error messages.
+    topic : str
+        A sample topic of :data:`rcrid_nodes.topics.SAMPLES`.
+    msgtype : str
+        Its type in the bag: ``sensor_msgs/msg/JointState`` (any number of axes), or the
+        topic's :attr:`~rcrid_nodes.topics.Topic.legacy_type` (two axes).
+    plan : rcrid_nodes.plan.Plan
+        Gives the axes (the JointState ``name``) and the sample time (the stamp grid).
+
+    Returns
+    -------
+    JointStateLayout or LegacyXYDecoder
+        An object whose ``decode_many(msgs)`` returns ``(k, values (N, n))``.
+
+    Raises
+    ------
+    WrongMessageTypeError
+        If the type is neither, or a legacy type meets a plan of other than two axes.
+    BagError
+        If the plan's sample time is not a whole number of nanoseconds.
+
+    """
+    t = by_name(topic)
+    axes = plan_axes(plan)
     try:
-        if len(joined) == n * XY_STAMPED_SIZE and (not n or set(map(len, msgs)) == {XY_STAMPED_SIZE}):
-            k, xy = decode_xy_stamped_array(joined, n)
-        else:  # odd sizes: the per-message decoder names the bad one
-            k, xy = decode_xy_stamped_many(msgs)
+        ts_ns = sample_time_ns(plan_sample_time(plan))
+    except CdrError as exc:
+        raise BagError(f"{label}: topic {PLAN_TOPIC}: {exc}") from None
+    if msgtype == JOINT_STATE:
+        return JointStateLayout(axes, str(t.field), ts_ns)
+    if msgtype == t.legacy_type:
+        if len(axes) != 2:
+            raise WrongMessageTypeError(
+                f"{label}: topic {topic} has type {msgtype}, which carries two axes (x, y), "
+                f"but the plan has {len(axes)}: {list(axes)}")
+        return LegacyXYDecoder(ts_ns)
+    raise WrongMessageTypeError(
+        f"{label}: topic {topic} has type {msgtype}, expected {JOINT_STATE} "
+        f"(or {t.legacy_type} in a bag written before JointState)")
+
+
+def _decode_samples(
+    label: Path, topic: str, msgs: list[bytes], decoder: JointStateLayout | LegacyXYDecoder
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sample indices and values of a sample topic, checked (index from 0, finite values)."""
+    try:
+        k, xy = decoder.decode_many(msgs)
     except CdrError as exc:
         raise BagError(f"{label}: topic {topic}: {exc}") from None
     _check_index(label, topic, k)
@@ -257,7 +328,7 @@ def _check_steady_state(label: Path, plan: Any, signals: dict[str, np.ndarray], 
             continue
         for topic in ("/stage/y", "/stage/u"):
             x = np.asarray(signals[topic][e.steady_start : e.stop_sample])
-            x = x.reshape(e.periods, e.period_samples, 2)
+            x = x.reshape(e.periods, e.period_samples, x.shape[1])
             d = np.array([np.sqrt(np.mean((x[p + 1] - x[p]) ** 2))  # adjacent periods, one
                           for p in range(e.periods - 1)])          # at a time (memory)
             noise = float(np.median(d[1:]))
