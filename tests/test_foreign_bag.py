@@ -54,7 +54,6 @@ SAMPLE_TIME = 2e-4
 PLAN = dict(MINI_PLAN, name="mini_5khz", sample_time=SAMPLE_TIME)
 #: Wall-clock time of sample 0 on the foreign rig [ns] (a real epoch time, 2026).
 T_START_NS = 1_781_000_000_123_456_789
-JOINTS = ["gripper", "stage_y", "stage_x"]
 IDLE_AFTER = 25  # samples the rig publishes after the plan's last sample
 
 
@@ -88,6 +87,7 @@ def write_foreign_bag(path: Path, record, rig: Rig | None = None, seed: int = 11
     rng = np.random.default_rng(seed)
     n = record.n_samples
     y, u, r1 = np.asarray(record.y), np.asarray(record.u), np.asarray(record.r1)
+    joints = ["gripper", *(f"stage_{a}" for a in reversed(record.plan.axes))]  # stage_y, stage_x
     rows = np.arange(-rig.idle_before, n + rig.idle_after)
     at = np.clip(rows, 0, n - 1)  # idle: the loop holds its first / last values
     stamp = T_START_NS + np.rint(rows * ts_ns + rng.uniform(-rig.jitter_s, rig.jitter_s, rows.size) * 1e9)
@@ -109,16 +109,16 @@ def write_foreign_bag(path: Path, record, rig: Rig | None = None, seed: int = 11
         for i, k in enumerate(rows.tolist()):
             j = int(at[i])
             sec, nsec = divmod(int(stamp[i]), 1_000_000_000)
-            pos = np.array([0.01, y[j, 1], y[j, 0]])  # gripper, stage_y, stage_x
+            pos = np.array([0.01, *y[j, ::-1]])  # gripper, then the axes backwards
             msgs = {
                 "y": JointState(header=Header(stamp=Time(sec=sec, nanosec=nsec), frame_id=""),
-                                name=JOINTS, position=pos, velocity=np.zeros(3),
-                                effort=np.array([0.0, u[j, 1], u[j, 0]])),
+                                name=joints, position=pos, velocity=np.zeros(pos.size),
+                                effort=np.array([0.0, *u[j, ::-1]])),
                 "u": F64(layout=Layout(dim=[], data_offset=0), data=u[j].copy()),
             }
             if rig.r1:
                 msgs["r1"] = F64(layout=Layout(dim=[], data_offset=0),
-                                 data=(r1[j] if 0 <= k < n else np.zeros(2)).copy())
+                                 data=(r1[j] if 0 <= k < n else np.zeros(r1.shape[1])).copy())
             for m, (role, msg) in enumerate(msgs.items()):
                 if rig.drop == (role, k):
                     continue
@@ -165,7 +165,7 @@ def _assert_same_record(a, b) -> None:
     np.testing.assert_array_equal(a.k, b.k)
     for name in ("y", "u", "r1", "r2"):
         x, z = np.asarray(getattr(a, name)), np.asarray(getattr(b, name))
-        assert x.shape == z.shape == (a.n_samples, 2), name
+        assert x.shape == z.shape == (a.n_samples, a.plan.n_axes), name
         np.testing.assert_array_equal(x, z, err_msg=name)  # bit-identical: float64 throughout
 
 
@@ -256,6 +256,39 @@ def test_other_message_forms_and_a_counter(truth, tmp_path: Path) -> None:
     })
     got = read_foreign_bag(bag, tmap, plan=load_plan(plan_file), controller=load_controller(controller_file))
     _assert_same_record(got, record)
+
+
+def test_three_axes_at_10_khz(tmp_path: Path) -> None:
+    """n = 3 at 10 kHz (the example three-axis plant): joints chosen and ordered by name."""
+    from rcrid_nodes.plan import plan_from_dict
+    from sim_plant.plant_file import load_plant_file
+
+    ts = 1e-4
+    plan = plan_from_dict({
+        "name": "three_axis_short", "sample_time": ts, "axes": ["x", "y", "z"], "period_samples": 1000,
+        "experiments": [
+            {"name": f"id_{ch}", "purpose": "identification", "condition": "nominal", "excite": [ch],
+             "signs": [1], "grid": {"type": "all", "f_min": 10.0, "f_max": 3000.0},
+             "amplitude": {"type": "flat", "rms": 2.0}, "periods": 3, "transient_periods": 1, "seed": 4}
+            for ch in ("r1_x", "r1_y", "r1_z")]})
+    from rcrid_nodes.bag import ExperimentRecord
+    from rcrid_nodes.plan import plan_signal
+    from sim_plant.model import NoiseConfig, simulate_closed_loop
+
+    stage = load_plant_file(REPO / "examples" / "plants" / "three_axis_10khz.yaml")
+    C = cexp(10.0, 100.0, n_axes=3, sample_time=ts)
+    r = plan_signal(plan)  # [r2 | r1], (N, 6)
+    sim = simulate_closed_loop(C, r, plan.conditions, NoiseConfig(), stage=stage)
+    record = ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"], u=sim["u"],
+                              r1=r[:, 3:], r2=r[:, :3], source="xyz")
+    assert record.y.shape == (12000, 3)
+    bag = write_foreign_bag(tmp_path / "xyz", record)
+    doc = yaml.safe_load(EXAMPLE_MAP.read_text())
+    doc["sample_time"] = ts
+    doc["roles"]["y"]["select"] = ["stage_x", "stage_y", "stage_z"]
+    got = read_foreign_bag(bag, topic_map_from_dict(doc), plan=plan, controller=record.controller)
+    _assert_same_record(got, record)
+    assert got.n_axes == 3
 
 
 @pytest.mark.parametrize(("rig", "error", "words"), [

@@ -133,7 +133,8 @@ class _Extractor:
                 f"{self.where}: field {'/'.join(spec.fields)}"
                 + (f" with select {list(spec.select)}" if spec.select is not None else "")
                 + f" gives {row.size} channels, the plan has {self.n} axes"
-                + ("" if spec.select is not None or not spec.array else "; choose them with select"))
+                + ("; choose them with select" if spec.array and spec.select is None and row.size > self.n
+                   else ""))
         return row
 
     def time(self, msg: Any, log_time: int) -> int:
