@@ -280,7 +280,10 @@ class _BetaSmall:
             S = self.C0 + self.C1 * w  # p x p
             ok = np.all(np.isfinite(Q), axis=(1, 2)) & np.all(np.isfinite(Y), axis=(1, 2))
             Q = np.where(ok[:, None, None], Q, eye)
-            ok &= np.linalg.eigvalsh(Q)[:, 0] > 0
+            try:  # Q > 0 at every line (the rule inside the bracket): one Cholesky call
+                np.linalg.cholesky(Q)
+            except np.linalg.LinAlgError:  # some line infeasible: test each
+                ok &= np.linalg.eigvalsh(Q)[:, 0] > 0
             Qi = np.linalg.inv(np.where(ok[:, None, None], Q, eye))
             S = S + _herm(Y) @ Qi @ np.where(ok[:, None, None], Y, 0.0)
             S = np.where(np.all(np.isfinite(S), axis=(1, 2))[:, None, None], S, 0.0)
