@@ -29,6 +29,7 @@ from rcrid_nodes.fit import (
     fit_control_relevant,
     fit_plain_ls,
     levenberg_marquardt,
+    plant_frf_sigma,
     rigid_body_default,
 )
 from rcrid_nodes.frf import CoprimeFactorFRF, true_coprime_factors
@@ -288,6 +289,32 @@ def test_control_relevant_fit_recovers_the_truth_from_exact_coprime_factors(n):
     # too low an order for 2n rigid-body poles is refused with the n-axis count
     with pytest.raises(FitError, match=f"below the {2 * n} integrating"):
         fit_control_relevant(data, lcf, W, C, n=2 * n - 1)
+
+
+@pytest.mark.parametrize("n", [1, 3])
+def test_plant_frf_sigma_for_n_axes(n):
+    """First-order sigma of Po = T_yr1 T_ur1^-1 in closed forms.
+
+    n = 1: ``sqrt(var_y + |P|^2 var_u) / |T_ur1|``; any n with the noise in one element of
+    ``T_yr1`` only: ``||T_ur1^-1||_2 sqrt(var)``.
+    """
+    rng = np.random.default_rng(n)
+    nf = 7
+    T_r1 = rng.standard_normal((nf, 2 * n, n)) + 1j * rng.standard_normal((nf, 2 * n, n))
+    Tu = T_r1[:, n:]
+    T_var = np.zeros((nf, 2 * n, 2 * n))
+    T_var[:, n - 1, n] = rng.uniform(0.1, 1.0, nf)  # y_n from r1_1
+    sig = plant_frf_sigma(SimpleNamespace(T_r1=T_r1, T_var=T_var))
+    assert sig.shape == (nf,)
+    np.testing.assert_allclose(
+        sig, np.linalg.norm(np.linalg.inv(Tu), 2, axis=(1, 2)) * np.sqrt(T_var[:, n - 1, n]),
+        rtol=1e-14)
+    if n == 1:
+        T_var = rng.uniform(0.1, 1.0, (nf, 2, 2))
+        P = T_r1[:, 0, 0] / Tu[:, 0, 0]
+        closed = np.sqrt(T_var[:, 0, 1] + np.abs(P) ** 2 * T_var[:, 1, 1]) / np.abs(Tu[:, 0, 0])
+        np.testing.assert_allclose(plant_frf_sigma(SimpleNamespace(T_r1=T_r1, T_var=T_var)),
+                                   closed, rtol=1e-14)
 
 
 def test_fit_inputs_must_be_square_and_of_one_sample_time():
