@@ -12,8 +12,8 @@ whole ``rcrid analyze`` (peak RSS of the command, ``os.wait4``) on simulated bag
 default plan with 1 and 4 times its periods (2.2 and 7.4 minutes); the same bags need
 356 / 868 MB with the reader and FRF before issue 10 (98 MB per minute).
 
-Decision (documented in ``rcrid_nodes/bag.py``): the bag is streamed a record at a time,
-each chunk decoded into preallocated ``(N, 2)`` float64 arrays of y and u only; r1 / r2
+Decision (documented in ``rcrid_nodes/bag.py`` and ``bag_reader.py``): the bag is streamed a record at a time,
+each chunk decoded into preallocated ``(N, n)`` float64 arrays of y and u only; r1 / r2
 are compared with the plan's multisine chunk by chunk and then served from the plan
 (:class:`rcrid_nodes.bag.PlannedSignal`); the FRF transforms blocks of periods
 (:data:`rcrid_nodes.frf.BLOCK_SAMPLES`). What grows with the recording is y and u:
@@ -43,7 +43,7 @@ PERIOD = 2500  # 1 s at 2.5 kHz
 CHILD = r"""
 import json, sys, time
 import numpy as np, scipy.stats, control
-from rcrid_nodes import bag as B
+from rcrid_nodes import bag as B, bag_reader as R, mcap_reader as M
 from rcrid_nodes.frf import closed_loop_frf
 def hwm_kb():
     with open("/proc/self/status") as f:
@@ -55,8 +55,8 @@ if sys.argv[2] == "stream":
     frf = closed_loop_frf(rec)
     n = rec.n_samples
 else:  # the whole-file reader (every message in memory), no FRF
-    label, files, meta = B._resolve(sys.argv[1])
-    n = B._read_whole(label, files, meta, False, True)[3]
+    label, files, meta = M._resolve(sys.argv[1])
+    n = R._read_whole(label, files, meta, False, True)[3]
 print(json.dumps({"base_kb": base, "peak_kb": hwm_kb(), "seconds": time.perf_counter() - t0,
                   "samples": n}))
 """
