@@ -268,9 +268,8 @@ def test_wrong_message_type(tmp_path):
     write_bag(d, topics=topics)
     with pytest.raises(
         WrongMessageTypeError,
-        match=r"topic /stage/y has type geometry_msgs/msg/Vector3Stamped, "
-        r"expected sensor_msgs/msg/JointState \(or geometry_msgs/msg/PointStamped in a bag "
-        "written before JointState",
+        match="topic /stage/y has type geometry_msgs/msg/Vector3Stamped, "
+        "expected geometry_msgs/msg/PointStamped",
     ):
         read_bag(d)
 

@@ -39,6 +39,8 @@ SAMPLE_TOPICS: dict[str, tuple[str, str]] = {t.name: (str(t.legacy_type), t.role
 #: (design.md, "Topics"); the JointState bag's are :data:`rcrid_nodes.topics.RECORDED`.
 EXPERIMENT_TOPICS: dict[str, str] = {t.name: t.legacy_type or t.msgtype for t in RECORDED}
 PLAN_TOPIC = by_role("plan").name
+#: Types of the sample topics in bags written before JointState.
+LEGACY_TYPES = frozenset(str(t.legacy_type) for t in SAMPLES)
 CONTROLLER_TOPIC = by_role("controller").name
 
 
@@ -57,8 +59,11 @@ def _require(
 def _require_sample(label: Path, topics: dict[str, tuple[str, list[bytes]]], topic: str) -> None:
     """Raise :class:`MissingTopicError` if the sample topic ``topic`` is not in the bag."""
     if topic not in topics:
+        # the type the bag's other sample topics suggest: a bag of before JointState or not
+        legacy = any(topics.get(s.name, ("",))[0] == s.legacy_type for s in SAMPLES)
+        msgtype = by_name(topic).legacy_type if legacy else JOINT_STATE
         have = ", ".join(f"{t} ({v[0]})" for t, v in sorted(topics.items())) or "no topics"
-        raise MissingTopicError(f"{label}: topic {topic} ({JOINT_STATE}) missing; the bag has {have}")
+        raise MissingTopicError(f"{label}: topic {topic} ({msgtype}) missing; the bag has {have}")
 
 
 def _check_index(label: Path, topic: str, k: np.ndarray) -> None:
@@ -153,9 +158,11 @@ def sample_decoder(label: Path, topic: str, msgtype: str, plan: Any) -> JointSta
                 f"{label}: topic {topic} has type {msgtype}, which carries two axes (x, y), "
                 f"but the plan has {len(axes)}: {list(axes)}")
         return LegacyXYDecoder(ts_ns)
-    raise WrongMessageTypeError(
-        f"{label}: topic {topic} has type {msgtype}, expected {JOINT_STATE} "
-        f"(or {t.legacy_type} in a bag written before JointState)")
+    if msgtype in LEGACY_TYPES:  # a bag of before JointState: its type first
+        expected = f"{t.legacy_type} (in a bag written before JointState) or {JOINT_STATE}"
+    else:
+        expected = f"{JOINT_STATE} (or {t.legacy_type} in a bag written before JointState)"
+    raise WrongMessageTypeError(f"{label}: topic {topic} has type {msgtype}, expected {expected}")
 
 
 def _decode_samples(
