@@ -13,7 +13,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rcrid_nodes.bag import BagWriter, ExperimentRecord, read_bag, write_record, write_record_per_message
+from rcrid_nodes.bag import (
+    BagWriter,
+    ExperimentRecord,
+    bag_info,
+    iter_raw_messages,
+    read_bag,
+    write_record,
+    write_record_per_message,
+)
 from rcrid_nodes.cdr import JointStateLayout, encode_clock, encode_string
 from rcrid_nodes.controller import cexp, controller_to_json
 from rcrid_nodes.errors import BagError, BagInputError, WrongMessageTypeError
@@ -31,7 +39,7 @@ def make_plan(period: int = 50, **extra) -> Plan:
         "experiments": [{
             "name": "id_r1x", "purpose": "identification", "condition": "nominal",
             "excite": ["r1_" + (extra.get("axes") or ["x"])[0]], "signs": [1],
-            "grid": {"type": "all", "f_min": 25.0, "f_max": 1000.0},
+            "grid": {"type": "all", "f_min": 25.0, "f_max": 0.4 / extra.get("sample_time", 4e-4)},
             "amplitude": {"type": "flat", "rms": 1.0}, "periods": 2, "transient_periods": 1, "seed": 3}],
     })
 
@@ -62,10 +70,11 @@ def test_legacy_bag_of_the_old_writer_reads_as_before(tmp_path):
     ref = make_record(make_plan())
     old = read_bag(LEGACY)
     _same(old, ref)
-    # the legacy option writes that bag byte for byte (same MCAP, same metadata.yaml)
+    # the legacy option writes the same messages (the plan's JSON may have grown keys since)
     again = write_record(tmp_path / LEGACY.name, ref, legacy=True)
-    for name in (f"{LEGACY.name}_0.mcap", "metadata.yaml"):
-        assert (again / name).read_bytes() == (LEGACY / name).read_bytes()
+    samples = ["/clock", *(s.name for s in SAMPLES)]
+    assert list(iter_raw_messages(again, samples)) == list(iter_raw_messages(LEGACY, samples))
+    assert bag_info(again)["topics"] == bag_info(LEGACY)["topics"]
     # the same record as a JointState bag reads to the same record
     new = read_bag(write_record(tmp_path / "joint", ref))
     _same(new, ref)
