@@ -418,3 +418,21 @@ def test_clock_and_stamps_at_any_sample_time(ts_ns):
             decode_clock(encode_clock(1), ts_ns)
     p = parse_joint_state(JointStateLayout(("q",), "position", ts_ns).encode(k, [0.0]))
     assert (p.sec, p.nanosec) == (c.clock.sec, c.clock.nanosec)
+
+
+@given(data=st.data())
+@settings(max_examples=300, deadline=None)
+def test_joint_state_decoders_raise_only_cdr_errors_on_damaged_bytes(data):
+    """Any byte edit, cut or extension: decoded to the same layout, or a CdrError."""
+    n = data.draw(st.integers(1, 3))
+    lay = JointStateLayout(AXES[n], data.draw(st.sampled_from(["position", "effort"])), 200_000)
+    good = bytearray(lay.encode(data.draw(st.integers(0, 10**6)), [1.5] * n))
+    for _ in range(data.draw(st.integers(1, 4))):
+        i = data.draw(st.integers(0, len(good) - 1))
+        good[i] = data.draw(st.integers(0, 255))
+    buf = bytes(good[: data.draw(st.integers(0, len(good)))]) + data.draw(st.binary(max_size=12))
+    for decode in (lay.decode, parse_joint_state, lambda b: lay.decode_many([b, b])):
+        try:
+            decode(buf)
+        except CdrError:
+            pass

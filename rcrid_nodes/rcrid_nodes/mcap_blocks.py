@@ -159,7 +159,7 @@ class FieldPayload:
     dtype : numpy.dtype
         Structured dtype whose itemsize is the data size and whose fields (at their byte
         offsets) are the parts that vary per message, e.g.
-        :data:`rcrid_nodes.cdr.XY_STAMPED_FIELDS`.
+        :attr:`rcrid_nodes.cdr.JointStateLayout.fields` (or :data:`rcrid_nodes.cdr.XY_STAMPED_FIELDS`).
     template : bytes
         ``dtype.itemsize`` bytes: the data of every message outside the fields.
     fields : Mapping of str to numpy.ndarray
