@@ -7,7 +7,6 @@ main:rcrid_nodes/rcrid_nodes/bag.py`` at commit 28589b3, see :func:`make_legacy_
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -159,8 +158,10 @@ def test_n_axes_at_any_sample_time_round_trip(tmp_path, axes, ts):
     rec = read_bag(bag, planned_reference=True)
     _same(rec, ref)
     assert rec.r1.shape == (ref.n_samples, len(axes))
-    shutil.rmtree(bag)
-    _same(read_bag(write_record_per_message(bag, ref)), ref)
+    # the vectorised writer writes what the per-message writer (the recorder's way) writes
+    per_message = write_record_per_message(tmp_path / "p" / "b", ref)
+    assert (per_message / "b_0.mcap").read_bytes() == (bag / "b_0.mcap").read_bytes()
+    assert (per_message / "metadata.yaml").read_bytes() == (bag / "metadata.yaml").read_bytes()
     if len(axes) != 2:
         with pytest.raises(BagInputError, match="carries two axes"):
             write_record(tmp_path / "legacy", ref, legacy=True)
