@@ -21,11 +21,16 @@ import tempfile
 import time
 from pathlib import Path
 
-from rcrid_nodes.bag import EXPERIMENT_TOPICS, SAMPLE_TOPICS, BagWriter, iter_raw_messages, read_bag
-from rcrid_nodes.cdr import encode_clock, encode_string, encode_xy_stamped
+from rcrid_nodes import topics
+from rcrid_nodes.bag import BagWriter, iter_raw_messages, read_bag
+from rcrid_nodes.cdr import JointStateLayout, encode_clock, encode_string
 from rcrid_nodes.controller import cexp, controller_to_json
 from rcrid_nodes.lti import TS_NS
 from rcrid_nodes.plan import plan_from_dict
+
+#: The rig's bag: JointState samples of the axes x, y (docs/any_stage.md).
+EXPERIMENT_TOPICS = {t.name: t.msgtype for t in topics.RECORDED}
+LAYOUTS = {t.name: JointStateLayout(("x", "y"), str(t.field)) for t in topics.SAMPLES}
 
 PERIOD = 10_000
 SAMPLES = 4 * PERIOD  # 40k samples x 5 stream topics = 200k messages
@@ -62,8 +67,8 @@ def _messages() -> list[tuple[str, int, bytes, int]]:
     for k in range(SAMPLES):
         t = k * TS_NS
         out.append(("/clock", t, encode_clock(k), k))
-        for i, topic in enumerate(SAMPLE_TOPICS):
-            out.append((topic, t, encode_xy_stamped(k, 1e-3 * k + i, -0.5 * k), k))
+        for i, topic in enumerate(LAYOUTS):
+            out.append((topic, t, LAYOUTS[topic].encode(k, (1e-3 * k + i, -0.5 * k)), k))
     return out
 
 
@@ -74,13 +79,12 @@ def _as_dict(topic: str, k: int, data: bytes) -> dict:
         return {"clock": {"sec": sec, "nanosec": nanosec}}
     if topic.startswith("/experiment") or topic.startswith("/controller"):
         return {"data": data[8:-1].decode()}
-    from rcrid_nodes.cdr import decode_xy_stamped
-
-    _, x, y = decode_xy_stamped(data)
-    field = "point" if SAMPLE_TOPICS[topic][0].endswith("PointStamped") else "vector"
+    lay = LAYOUTS[topic]
+    _, values = lay.decode(data)
     return {
-        "header": {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": "stage"},
-        field: {"x": x, "y": y, "z": 0.0},
+        "header": {"stamp": {"sec": sec, "nanosec": nanosec}, "frame_id": ""},
+        "name": list(lay.names),
+        **{a: list(values) if a == lay.field else [] for a in ("position", "velocity", "effort")},
     }
 
 

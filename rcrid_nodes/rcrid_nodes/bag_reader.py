@@ -40,7 +40,6 @@ from rcrid_nodes.record import (
     ExperimentRecord,
     PlannedExcitation,
     PlannedSignal,
-    plan_axes,
 )
 from rcrid_nodes.recording import (
     CONTROLLER_TOPIC,
@@ -226,7 +225,7 @@ def _stream(
     cuts = [reader.read_file(path) for path in files]
     counts = {t: (v[0], v[1]) for t, v in reader.counts.items()}
     cut = _check_cut(label, cuts, reader.n_chunks, counts, meta, allow_truncated)
-    width = len(plan_axes(reader.plan)) if reader.plan is not None else 2
+    width = len(reader.plan.axes) if reader.plan is not None else 2
     stored = {t: reader.stored.get(t, _Stored(0, width)) for t in store}
     return _Stream(reader.latched, counts, stored, reader.mismatch, cut)
 

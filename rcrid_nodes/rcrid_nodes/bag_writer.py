@@ -30,7 +30,7 @@ import yaml
 from rcrid_nodes.cdr import JointStateLayout, sample_time_ns
 from rcrid_nodes.errors import BagError, BagExistsError, BagInputError, CdrError
 from rcrid_nodes.mcap_reader import METADATA_FILE, METADATA_VERSION
-from rcrid_nodes.record import ExperimentRecord, plan_axes, plan_sample_time
+from rcrid_nodes.record import ExperimentRecord
 from rcrid_nodes.recording import (
     CONTROLLER_TOPIC,
     EXPERIMENT_TOPICS,
@@ -529,9 +529,9 @@ def _sample_layouts(
     where: Path | str, plan: Any, legacy: bool
 ) -> tuple[int, dict[str, JointStateLayout | None]]:
     """``Ts`` in ns and per sample topic its JointState layout (None: legacy x, y message)."""
-    axes = plan_axes(plan)
+    axes = tuple(plan.axes)
     try:
-        ts = sample_time_ns(plan_sample_time(plan))
+        ts = sample_time_ns(plan.sample_time)
         if legacy:
             if len(axes) != 2:
                 raise BagInputError(

@@ -20,6 +20,7 @@ from rcrid_nodes.topics import by_role
 
 PLAN_TOPIC = by_role("plan").name
 
+
 @dataclass(frozen=True, eq=False)
 class ExperimentRecord:
     """The recorded signals of one run, as read from a bag (design.md, "Data records").
@@ -33,8 +34,8 @@ class ExperimentRecord:
     k : numpy.ndarray
         ``(N,)`` int64 sample index, contiguous ``0 .. N-1`` (checked).
     y, u, r1, r2 : numpy.ndarray
-        ``(N, n)`` signals, one column per axis of the plan (``plan.axes``), read-only. With ``read_bag(...,
-        planned_reference=True)`` r1 and r2 are :class:`PlannedSignal` (array-like,
+        ``(N, n)`` signals, one column per axis of the plan (``plan.axes``), read-only.
+        With ``read_bag(..., planned_reference=True)`` r1 and r2 are :class:`PlannedSignal` (array-like,
         ``x[a:b]`` and ``numpy.asarray(x)`` give arrays).
     source : str
         Bag path, for error messages.
@@ -58,13 +59,12 @@ class ExperimentRecord:
     @property
     def sample_time(self) -> float:
         """Sample time ``Ts`` [s]: the plan's."""
-        return float(plan_sample_time(self.plan))
+        return float(self.plan.sample_time)
 
     @property
     def n_axes(self) -> int:
         """Number of axes ``n`` (columns of ``y, u, r1, r2``)."""
         return int(np.shape(self.y)[1])
-
 
 
 # --------------------------------------------------------------------------------------
@@ -80,19 +80,9 @@ EXCITATION_RTOL = 1e-9
 _REFERENCE_COLUMNS = {"/excitation/r2": 0, "/excitation/r1": 1}
 
 
-def plan_axes(plan: Any) -> tuple[str, ...]:
-    """The axes of a plan (``("x", "y")`` for a plan object without ``axes``)."""
-    return tuple(getattr(plan, "axes", ("x", "y")))
-
-
-def plan_sample_time(plan: Any) -> float:
-    """The sample time of a plan [s] (4e-4 for a plan object without ``sample_time``)."""
-    return float(getattr(plan, "sample_time", 4e-4))
-
-
 def reference_columns(plan: Any, topic: str) -> slice:
     """Columns of ``topic`` (``/excitation/r1`` or ``/excitation/r2``) in the plan signal."""
-    n = len(plan_axes(plan))
+    n = len(plan.axes)
     block = _REFERENCE_COLUMNS[topic]
     return slice(block * n, (block + 1) * n)
 
@@ -117,9 +107,7 @@ class PlannedExcitation:
         self.plan = plan
         self.total = int(plan.total_samples)
         self._starts = np.array([e.start_sample for e in plan.experiments], dtype=np.int64)
-        from rcrid_nodes.plan import CHANNELS
-
-        self.channels = tuple(getattr(plan, "channels", CHANNELS))
+        self.channels = tuple(plan.channels)
         self._periods: dict[int, tuple[np.ndarray, float]] = {}
 
     def _period(self, i: int) -> tuple[np.ndarray, float]:

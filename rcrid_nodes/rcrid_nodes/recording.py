@@ -29,7 +29,6 @@ from rcrid_nodes.errors import (
     TruncatedBagWarning,
     WrongMessageTypeError,
 )
-from rcrid_nodes.record import plan_axes, plan_sample_time
 from rcrid_nodes.topics import JOINT_STATE, RECORDED, SAMPLES, STRING, by_name, by_role
 
 #: Sample topics of a bag written before JointState (two axes ``x, y``): topic ->
@@ -145,9 +144,9 @@ def sample_decoder(label: Path, topic: str, msgtype: str, plan: Any) -> JointSta
 
     """
     t = by_name(topic)
-    axes = plan_axes(plan)
+    axes = tuple(plan.axes)
     try:
-        ts_ns = sample_time_ns(plan_sample_time(plan))
+        ts_ns = sample_time_ns(plan.sample_time)
     except CdrError as exc:
         raise BagError(f"{label}: topic {PLAN_TOPIC}: {exc}") from None
     if msgtype == JOINT_STATE:
