@@ -107,7 +107,7 @@ _DELETE = object()
     (_set("index.method", "sequence"), "index.method: must be one of ['stamp', 'counter', 'log_time']"),
     (_set("index.tolerance", 0.7), "index.tolerance: must be in (0, 0.5], got 0.7"),
     (_set("index.tolerance", 0), "index.tolerance: must be in (0, 0.5], got 0"),
-    (_set("index.t0", "start"), "index.t0: must be a finite number, got 'start'"),
+    (_set("index.t0", "start"), "index.t0: must be a number, got 'start'"),
     (_set("index.field", "seq"), "index: unknown keys ['field']"),
     (_set("index", {"method": "counter"}), "index: missing keys ['field']"),
     (_set("index", {"method": "counter", "field": "seq", "start": 1.5}), "index.start: must be an integer"),

@@ -23,6 +23,7 @@ from pathlib import Path
 import control
 import numpy as np
 
+from rcrid_nodes import schema
 from rcrid_nodes.config_io import clip, load_yaml_file, parse_json_text, read_text_file, short_repr
 from rcrid_nodes.errors import ControllerError, DimensionMismatchError, RcridError
 from rcrid_nodes.lti import DEFAULT_SAMPLE_TIME, check_same_sample_time, check_sample_time
@@ -287,15 +288,9 @@ def _matrix_from(obj: object, name: str, shape: tuple[int | None, int | None]) -
         raise ControllerError(f"controller field {name!r} has more than {limit} rows or "
                               f"columns: more than {MAX_CONTROLLER_STATES} states "
                               "(MAX_CONTROLLER_STATES)")
-    try:
-        m = np.array(obj, dtype=float)
-    except (TypeError, ValueError, OverflowError) as exc:
-        raise ControllerError(f"controller field {name!r} is not a numeric matrix: "
-                              f"{clip(str(exc))}") from None
+    m = schema.matrix(obj, f"controller field {name!r}", ControllerError, allow_empty=True)
     if m.size == 0:
         m = m.reshape(tuple(0 if s is None else s for s in shape))
-    if m.ndim != 2:
-        raise ControllerError(f"controller field {name!r} must be a 2-D matrix, got {m.ndim}-D")
     return m
 
 

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from rcrid_nodes import schema
 from rcrid_nodes.config_io import MAX_CONFIG_BYTES, load_yaml_file, short_repr
 from rcrid_nodes.errors import DimensionMismatchError, RcridError
 from rcrid_nodes.lti import check_same_sample_time, freqresp
@@ -173,18 +174,12 @@ class PipelineConfig:
                             ("lawson_iterations", 0, 200), ("n_bound_frequencies", 2, 100_000),
                             ("bounds_max_points", 2, 1_000_000)):
             v = getattr(self, key)
-            if v is None and key == "rigid_body_poles":
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-                bad(key, f"must be an integer, got {short_repr(v)}")
-            if not lo <= v <= hi:
-                bad(key, f"must be in [{lo}, {hi}], got {short_repr(v)}")
+            if not (v is None and key == "rigid_body_poles"):
+                schema.integer(v, f"pipeline config: {key}", PipelineError, lo, hi)
         for key in ("confidence", "f_bounds_min", "f_bounds_max", "bounds_rtol"):
             v = getattr(self, key)
-            if v is None and key == "f_bounds_max":
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not -math.inf < v < math.inf:
-                bad(key, f"must be a finite number, got {short_repr(v)}")
+            if not (v is None and key == "f_bounds_max"):
+                schema.number(v, f"pipeline config: {key}", PipelineError)
         if not 0.0 < self.confidence < 1.0:
             bad("confidence", f"must be in (0, 1), got {self.confidence}")
         if not 1e-6 <= self.bounds_rtol <= 1.0:
@@ -228,13 +223,7 @@ class PipelineConfig:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> PipelineConfig:
         """Config from a mapping; unknown keys are refused with the valid ones listed."""
-        if not isinstance(d, dict):
-            raise PipelineError(f"pipeline config must be a mapping, got {type(d).__name__}")
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names, key=str)
-        if unknown:
-            raise PipelineError(f"pipeline config: unknown keys {short_repr(unknown)}; "
-                                f"allowed: {sorted(names)}")
+        schema.mapping(d, "pipeline config", PipelineError, {f.name for f in fields(cls)})
         return cls(**d)
 
     @classmethod

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from rcrid_nodes import schema
 from rcrid_nodes.config_io import MAX_CONFIG_BYTES, load_yaml_file, parse_json_text, short_repr
 from rcrid_nodes.errors import PlausibilityWarning, RcridError
 from rcrid_nodes.lti import DEFAULT_SAMPLE_TIME, check_sample_time
@@ -98,34 +99,15 @@ def _require(cond: bool, where: str, msg: str) -> None:
 
 
 def _as_int(value: Any, where: str, lo: int, hi: int | None = None) -> int:
-    _require(
-        isinstance(value, (int, np.integer)) and not isinstance(value, bool),
-        where, f"must be an integer, got {short_repr(value)}",
-    )
-    v = int(value)
-    rng = f"[{lo}, {hi}]" if hi is not None else f">= {lo}"
-    _require(v >= lo and (hi is None or v <= hi), where, f"must be in {rng}, got {short_repr(v)}")
-    return v
+    return schema.integer(value, f"plan: {where}", PlanError, lo, hi)
 
 
 def _as_float(value: Any, where: str, lo: float | None = None, hi: float | None = None) -> float:
-    _require(
-        isinstance(value, (int, float, np.floating, np.integer)) and not isinstance(value, bool),
-        where, f"must be a number, got {short_repr(value)}",
-    )
-    v = math.inf if abs(value) > 1.7976931348623157e308 else float(value)  # huge int: not finite
-    _require(math.isfinite(v), where, f"must be finite, got {v}")
-    if lo is not None:
-        _require(v >= lo, where, f"must be >= {lo}, got {v}")
-    if hi is not None:
-        _require(v <= hi, where, f"must be <= {hi}, got {v}")
-    return v
+    return schema.number(value, f"plan: {where}", PlanError, lo, hi)
 
 
 def _check_keys(d: Any, allowed: set[str], where: str) -> None:
-    _require(isinstance(d, dict), where, f"must be a mapping, got {type(d).__name__}")
-    unknown = sorted(set(d) - allowed, key=str)
-    _require(not unknown, where, f"unknown keys {short_repr(unknown)}; allowed: {sorted(allowed)}")
+    schema.mapping(d, f"plan: {where}", PlanError, allowed)
 
 
 def grid_lines(grid: dict[str, Any], period_samples: int,

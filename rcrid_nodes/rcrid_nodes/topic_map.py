@@ -23,12 +23,12 @@ validates the map; nothing in it depends on the bag.
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from rcrid_nodes import schema
 from rcrid_nodes.config_io import load_yaml_file, parse_yaml_text, short_repr
 from rcrid_nodes.errors import SampleTimeError, TopicMapError
 from rcrid_nodes.lti import check_sample_time
@@ -174,23 +174,11 @@ def _fail(where: str, msg: str) -> TopicMapError:
 
 
 def _check_keys(d: Any, allowed: set[str], where: str, required: tuple[str, ...] = ()) -> dict:
-    if not isinstance(d, dict):
-        raise _fail(where, f"must be a mapping, got {short_repr(d)}")
-    unknown = sorted(str(k) for k in d if k not in allowed)
-    if unknown:
-        raise _fail(where, f"unknown keys {unknown}; allowed: {sorted(allowed)}")
-    missing = [k for k in required if k not in d]
-    if missing:
-        raise _fail(where, f"missing keys {missing}")
-    return d
+    return schema.mapping(d, where, TopicMapError, allowed, required)
 
 
 def _number(value: Any, where: str, lo: float, hi: float, lo_open: bool = True) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise _fail(where, f"must be a finite number, got {short_repr(value)}")
-    if (value <= lo if lo_open else value < lo) or value > hi:
-        raise _fail(where, f"must be in {'(' if lo_open else '['}{lo:g}, {hi:g}], got {value!r}")
-    return float(value)
+    return schema.number(value, where, TopicMapError, lo, hi, lo_open=lo_open)
 
 
 def _path(value: Any, where: str) -> str:

@@ -36,6 +36,7 @@ from typing import Any
 import control
 import numpy as np
 
+from rcrid_nodes import schema
 from rcrid_nodes.config_io import MAX_CONFIG_BYTES, clip, load_yaml_file, short_repr
 from rcrid_nodes.errors import RcridError, SampleTimeMismatchError
 from rcrid_nodes.lti import DEFAULT_SAMPLE_TIME, check_same_sample_time, check_sample_time
@@ -241,12 +242,9 @@ class Weights:
 
 
 def _number(d: Mapping[str, Any], key: str, where: str) -> float:
-    if key not in d:
-        raise WeightError(f"{where}: missing key {short_repr(key)}")
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0:
-        raise WeightError(f"{where}.{key}: must be a positive finite number, got {short_repr(v)}")
-    return float(v)
+    """The positive finite number ``d[key]`` (missing: named error)."""
+    schema.mapping(d, where, WeightError, d.keys(), required=(key,))
+    return schema.number(d[key], f"{where}.{key}", WeightError, 0.0, lo_open=True)
 
 
 def _nominal_rigid_body(mass: float, dt: float) -> control.StateSpace:

@@ -59,6 +59,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from rcrid_nodes import schema
 from rcrid_nodes.config_io import clip, load_yaml_file, short_repr
 from sim_plant.model import (
     WAFER_STAGE,
@@ -85,28 +86,9 @@ class PlantFileError(PlantError):
     """A plant file cannot be read, or its content is not a valid plant."""
 
 
-def _is_number(v: object) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)
-
-
 def _matrix(value: object, where: str) -> np.ndarray:
-    """A list of rows of numbers as a float array (``[]`` rows of equal length)."""
-    if not isinstance(value, list) or not value:
-        raise PlantFileError(f"{where}: must be a non-empty list of rows, got {short_repr(value)}")
-    width = None
-    for i, row in enumerate(value):
-        if not isinstance(row, list):
-            raise PlantFileError(f"{where}: row {i} must be a list of numbers, got {short_repr(row)}")
-        if width is None:
-            width = len(row)
-        if len(row) != width:
-            raise PlantFileError(f"{where}: row {i} has {len(row)} entries, row 0 has {width}")
-        for j, v in enumerate(row):
-            if not _is_number(v):
-                raise PlantFileError(f"{where}[{i}][{j}]: must be a number, got {short_repr(v)}")
-            if not np.isfinite(float(v)):
-                raise PlantFileError(f"{where}[{i}][{j}]: must be finite, got {v!r}")
-    return np.array(value, dtype=float).reshape(len(value), width or 0)
+    """A list of rows of numbers as a float array (rows of equal length, finite)."""
+    return schema.matrix(value, where, PlantFileError)
 
 
 def plant_from_dict(doc: object, source: str = "plant") -> StateSpaceStage:
@@ -144,7 +126,7 @@ def plant_from_dict(doc: object, source: str = "plant") -> StateSpaceStage:
         raise PlantFileError(f"{source}: name must be a non-empty string, got {short_repr(name)}")
     if not isinstance(description, str):
         raise PlantFileError(f"{source}: description must be a string, got {short_repr(description)}")
-    if not _is_number(doc["sample_time"]):
+    if not schema.is_number(doc["sample_time"]):
         raise PlantFileError(f"{source}: sample_time must be a number [s], got "
                              f"{short_repr(doc['sample_time'])}")
     axes = doc["axes"]
@@ -183,7 +165,7 @@ def plant_from_dict(doc: object, source: str = "plant") -> StateSpaceStage:
             raise PlantFileError(f"{source}: noise must be a mapping with keys {list(_NOISE_KEYS)}, "
                                  f"got {short_repr(levels)}")
         for key in _NOISE_KEYS:
-            if key in levels and not _is_number(levels[key]):
+            if key in levels and not schema.is_number(levels[key]):
                 raise PlantFileError(f"{source}: noise: {key} must be a number, got "
                                      f"{short_repr(levels[key])}")
         try:
