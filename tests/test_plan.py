@@ -121,7 +121,7 @@ def test_json_round_trip_is_exact():
         ({"experiments": [{"name": "e", "excite": ["r1_x"], "periods": "4"}]}, "must be an integer"),
         ({"experiments": [{"name": "e", "excite": ["r1_x"], "signs": [1, 1]}]}, "one entry per excited"),
         ({"experiments": [{"name": "e", "excite": ["r1_x"], "grid": {"type": "all", "f_min": 2000}}]},
-         "f_min: must be in \[0, 1250\], got 2000"),
+         r"f_min: must be in \[0, 1250\], got 2000"),
         ({"experiments": [{"name": "e", "excite": ["r1_x"],
                            "amplitude": {"type": "flat", "rms": float("nan")}}]}, "rms: must be finite"),
         ({"experiments": [{"name": "e", "excite": ["r1_x"]}, {"name": "e", "excite": ["r1_y"]}]},
