@@ -243,7 +243,7 @@ class Weights:
 
 def _number(d: Mapping[str, Any], key: str, where: str) -> float:
     """The positive finite number ``d[key]`` (missing: named error)."""
-    schema.mapping(d, where, WeightError, d.keys(), required=(key,))
+    schema.mapping(d, where, WeightError, d if isinstance(d, Mapping) else (), required=(key,))
     return schema.number(d[key], f"{where}.{key}", WeightError, 0.0, lo_open=True)
 
 
