@@ -196,3 +196,27 @@ def test_designed_validation_keeps_rate_and_axes(tmp_path):
     lines_hz = designed.experiments[0].frequencies
     assert lines_hz.max() < 500.0
     assert np.min(np.diff(lines_hz[(lines_hz > 115) & (lines_hz < 125)])) <= 2.4 / 4
+
+
+def test_headline_is_the_typed_summary(tmp_path):
+    """Results.headline: the summary's headline numbers, typed; a broken summary is named."""
+    from rcrid_nodes.results import Headline, ResultsFormatError
+
+    _, plan, C, _, _, res = _run("siso_1khz", tmp_path)
+    h = res.headline
+    s = res.summary
+    assert (h.plan, h.sample_time, h.axes, h.n_axes) == (plan.name, plan.sample_time, plan.axes, 1)
+    assert (h.gamma, h.J_nominal, h.J_bound, h.J_wc) == (s["gamma"], s["J_nominal"], s["J_bound"],
+                                                       s["J_wc"])
+    assert h.order == s["order"] and h.warnings == tuple(s["warnings"])
+    assert h.gamma_guaranteed is s["gamma_guaranteed"] and h.informative is s["informative"]
+    # the Theorem 6 bound is above the nominal criterion by gamma at least
+    assert h.J_bound >= h.J_nominal + h.gamma
+    # saved and loaded: the same headline
+    res.save(tmp_path / "out", plots=False)
+    assert Results.load(tmp_path / "out").headline == h
+    for broken, match in ((dict(s, gamma="0.9"), "'gamma' has type str"),
+                          (dict(s, informative=1), "'informative' has type int"),
+                          ({k: v for k, v in s.items() if k != "J_wc"}, "lacks 'J_wc'")):
+        with pytest.raises(ResultsFormatError, match=match):
+            Headline.from_summary(broken)

@@ -215,8 +215,8 @@ def write_figures(results, directory: str | Path) -> dict[str, Path]:
     """
     a = results.arrays
     out = Path(directory)
-    s = results.summary
-    tag = f"order {s.get('order')}, gamma = {s.get('gamma', float('nan')):.3g}"
+    h = results.headline
+    tag = f"order {h.order}, gamma = {h.gamma:.3g}"
     paths = {k: out / v for k, v in FIGURE_FILES.items()}
     f = a["f_grid"]
     bounds = {}

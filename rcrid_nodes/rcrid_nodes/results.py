@@ -176,6 +176,92 @@ def _swap_in(new: Path, out: Path) -> None:
 
 
 @dataclass(frozen=True)
+class Headline:
+    """The numbers every consumer of a result reads, typed (issue 11, "structure").
+
+    The pipeline (:func:`rcrid_nodes.pipeline.identify`) writes them into
+    ``Results.summary`` with many more; the result topics, the node status, the plots,
+    ``rcrid analyze`` / ``run`` / ``demo`` read them through :attr:`Results.headline`, so a
+    missing or mistyped key is one named :class:`ResultsFormatError`, not a ``KeyError``
+    (or a silent ``None``) in each reader.
+
+    Attributes
+    ----------
+    plan : str
+        Name of the identification plan.
+    sample_time : float
+        ``Ts`` of the data and every model [s].
+    axes : tuple of str
+        Axis names; ``n_axes = len(axes)``, the models are ``n x n``.
+    order : int
+        McMillan degree of ``P^``.
+    gamma : float
+        Radius of the dual-Youla set (Section III): ``sup ||Du||_inf`` quantified from
+        the validation data.
+    gamma_guaranteed : bool
+        ``gamma`` bounds ``||Du||_inf`` on the whole frequency axis (diagnostics passed).
+    informative : bool
+        The set's gain bounds are informative in the control band.
+    J_nominal, J_bound, J_wc : float
+        ``J(P^, Cexp)``, the Theorem 6 bound ``J(P^, Cexp) + gamma`` (rounding-safe) and
+        ``J_WC(P, Cexp)`` from the mu upper bound.
+    warnings : tuple of str
+        Named warnings of the diagnostics (empty: none).
+    """
+
+    plan: str
+    sample_time: float
+    axes: tuple[str, ...]
+    order: int
+    gamma: float
+    gamma_guaranteed: bool
+    informative: bool
+    J_nominal: float
+    J_bound: float
+    J_wc: float
+    warnings: tuple[str, ...]
+
+    @property
+    def n_axes(self) -> int:
+        """Number of axes ``n``."""
+        return len(self.axes)
+
+    @classmethod
+    def from_summary(cls, summary: Mapping[str, Any]) -> Headline:
+        """Read and type-check the headline keys of a summary.
+
+        Raises
+        ------
+        ResultsFormatError
+            A key is missing or has the wrong type (named). A summary written before axes
+            were carried (issue 11) reads as the two axes ``x, y``.
+        """
+        def get(key: str, kind: type | tuple[type, ...]) -> Any:
+            if key not in summary:
+                raise ResultsFormatError(f"results summary lacks {key!r}")
+            v = summary[key]
+            if isinstance(v, bool) and kind is not bool:
+                raise ResultsFormatError(f"results summary: {key!r} must be a number, got {v!r}")
+            if not isinstance(v, kind):
+                raise ResultsFormatError(f"results summary: {key!r} has type "
+                                         f"{type(v).__name__}, need {kind}")
+            return v
+
+        number = (int, float)
+        axes = summary.get("axes", ["x", "y"])
+        if not isinstance(axes, (list, tuple)) or not all(isinstance(a, str) for a in axes):
+            raise ResultsFormatError(f"results summary: 'axes' must be a list of names, got {axes!r}")
+        return cls(plan=str(get("plan", str)), sample_time=float(get("sample_time", number)),
+                   axes=tuple(axes), order=int(get("order", int)),
+                   gamma=float(get("gamma", number)),
+                   gamma_guaranteed=bool(get("gamma_guaranteed", bool)),
+                   informative=bool(get("informative", bool)),
+                   J_nominal=float(get("J_nominal", number)),
+                   J_bound=float(get("J_bound", number)), J_wc=float(get("J_wc", number)),
+                   warnings=tuple(str(w) for w in get("warnings", list)))
+
+
+@dataclass(frozen=True)
 class Results:
     """Results of one identification run.
 
@@ -190,6 +276,11 @@ class Results:
 
     summary: dict[str, Any]
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def headline(self) -> Headline:
+        """The typed headline numbers of :attr:`summary` (:class:`Headline`)."""
+        return Headline.from_summary(self.summary)
 
     def model(self, name: str) -> control.StateSpace:
         """The stored state-space model ``name`` (see :data:`MODEL_NAMES`)."""

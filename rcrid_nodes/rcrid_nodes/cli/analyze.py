@@ -242,4 +242,4 @@ def run(args: argparse.Namespace) -> int:
     print(f"results: {output}")
     for kind, path in paths.items():
         print(f"  {kind:<10} {path}")
-    return EXIT_WARNINGS if args.strict and results.summary.get("warnings") else EXIT_OK
+    return EXIT_WARNINGS if args.strict and results.headline.warnings else EXIT_OK

@@ -129,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
             bar = ProgressBar(sys.stderr)
             result = identify(records, config, progress=bar)
             bar.close()
-            if round_ == args.rounds or result.summary["gamma_guaranteed"]:
+            if round_ == args.rounds or result.headline.gamma_guaranteed:
                 break
             nxt = _refinement(result, records, nominal, options, f"{name}-validation-{round_ + 1}")
             if nxt is None:
