@@ -12,6 +12,7 @@ from __future__ import annotations
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from rcrid_nodes import topics as _topics
+from rcrid_nodes.errors import WrongMessageTypeError
 
 _HISTORY = {"keep_last": HistoryPolicy.KEEP_LAST, "keep_all": HistoryPolicy.KEEP_ALL}
 _RELIABILITY = {"reliable": ReliabilityPolicy.RELIABLE, "best_effort": ReliabilityPolicy.BEST_EFFORT}
@@ -90,16 +91,16 @@ def message_class(type_name: str) -> type:
 
     Raises
     ------
-    ValueError
+    rcrid_nodes.errors.WrongMessageTypeError
         If the name is not ``pkg/msg/Type`` or the package is not importable.
     """
     import importlib
 
     parts = type_name.split("/")
     if len(parts) != 3 or parts[1] != "msg":
-        raise ValueError(f"message type {type_name!r} is not of the form pkg/msg/Type")
+        raise WrongMessageTypeError(f"message type {type_name!r} is not of the form pkg/msg/Type")
     try:
         module = importlib.import_module(f"{parts[0]}.msg")
         return getattr(module, parts[2])
     except (ImportError, AttributeError) as exc:
-        raise ValueError(f"message type {type_name!r} not available: {exc}") from exc
+        raise WrongMessageTypeError(f"message type {type_name!r} not available: {exc}") from exc

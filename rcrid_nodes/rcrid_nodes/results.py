@@ -288,7 +288,7 @@ class Results:
             mats = [self.arrays[f"{name}_{m}"] for m in "ABCD"]
         except KeyError as exc:
             have = sorted({k.rsplit("_", 1)[0] for k in self.arrays if k[-2:] in ("_A",)})
-            raise KeyError(f"no model {name!r} in results; have {have}") from exc
+            raise ResultsFormatError(f"no model {name!r} in results; have {have}") from exc
         return control.ss(*mats, float(self.summary["sample_time"]))
 
     def save(self, directory: str | Path, plots: bool = True) -> dict[str, Path]:
