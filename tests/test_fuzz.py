@@ -347,3 +347,10 @@ def test_random_json_on_plan_and_controller_topics(tmp_path_factory, plan, contr
         read_bag(d)
     except BagError:
         pass
+
+
+@pytest.mark.parametrize("mass", [[], {}, "ab", None, [20.0] * 9])
+def test_weights_mass_of_no_axis_or_too_many_is_named(mass) -> None:
+    # found by test_weights_from_dict: an empty mass list gave an IndexError (no axis)
+    with pytest.raises(WeightError, match="mass_kg"):
+        weights_from_dict({"loop_shaping": {"mass_kg": mass}})

@@ -40,6 +40,7 @@ from rcrid_nodes import schema
 from rcrid_nodes.config_io import MAX_CONFIG_BYTES, clip, load_yaml_file, short_repr
 from rcrid_nodes.errors import RcridError, SampleTimeMismatchError
 from rcrid_nodes.lti import DEFAULT_SAMPLE_TIME, check_same_sample_time, check_sample_time
+from rcrid_nodes.plan import MAX_AXES
 
 #: Default loop-shaping design (identical to ``config/weights.yaml``).
 DEFAULT_LOOP_SHAPING: dict[str, Any] = {
@@ -496,11 +497,16 @@ def _weights_from_dict(d: Any, n_axes: int | None, sample_time: float | None) ->
     ls.update(given)
     where = "weights.loop_shaping"
     mass = ls["mass_kg"] if "mass_kg" in given else DEFAULT_LOOP_SHAPING["mass_kg"][0]
-    if isinstance(mass, (int, float)):
+    if schema.is_number(mass):
         masses = [mass] * (n_axes or 2)
-    else:
+    elif isinstance(mass, (list, tuple)) and mass:
         masses = list(mass)
+    else:
+        raise WeightError(f"{where}.mass_kg: one number or a non-empty list (one per axis), "
+                          f"got {short_repr(mass)}")
     n = n_axes or len(masses)
+    if n > MAX_AXES:
+        raise WeightError(f"{where}.mass_kg: {n} axes, more than MAX_AXES = {MAX_AXES}")
     if len(masses) != n:
         raise WeightError(f"{where}.mass_kg: one number or one per axis ({n}), got {short_repr(mass)}")
     for i, m in enumerate(masses):
