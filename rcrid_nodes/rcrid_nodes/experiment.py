@@ -43,7 +43,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from rcrid_nodes.lti import FS
 from rcrid_nodes.ros_env import ros_environment
 from rcrid_nodes.runner_link import (  # noqa: F401 - NODE_MODULES, RUN_ID_ENV re-exported
     DONE_MARK,
@@ -157,12 +156,13 @@ class ExperimentRun:
     timed_samples: int = 0  # samples 1..N-1 on success (u[0] waits for start-up)
     run_id: str = ""  # unique per run: the log folder is logs/<bag name>-<run id>
     bag_created: bool = False  # this run's recorder created bag_dir (else it is not ours)
+    sample_time: float = 0.0  # the plan's Ts [s]
 
     @property
     def rtf(self) -> float:
-        """Lockstep real-time factor: samples per second / 2500 (start-up excluded)."""
+        """Lockstep real-time factor: samples per second * Ts (start-up excluded)."""
         n = self.timed_samples or self.samples_done
-        return n / self.wall_time / FS if self.wall_time > 0 else 0.0
+        return n / self.wall_time * self.sample_time if self.wall_time > 0 else 0.0
 
 
 def _die_with_parent() -> None:  # runs in the child before exec
@@ -350,6 +350,7 @@ def run_experiment(
     progress: Callable[[Progress], None] | None = None,
     log: IO[str] | None = None,
     extra_subscribers: int = 0,
+    plant_file: str | os.PathLike[str] | None = None,
 ) -> ExperimentRun:
     """Run one experiment plan on the rig and record it to ``bag_dir``.
 
@@ -378,6 +379,10 @@ def run_experiment(
         Subscribers of the sample topics besides the rig's own (e.g. a live
         identification node): added to every node's ``min_subscribers`` so no sample is
         published before they are matched.
+    plant_file : path, optional
+        Plant file (``sim_plant.plant_file``) the plant node simulates instead of the
+        built-in wafer stage (its parameter ``plant_file``); its sample time must equal
+        the plan's.
 
     Returns
     -------
@@ -398,7 +403,11 @@ def run_experiment(
     node_params = check_params_file(params)
     from rcrid_nodes.plan import load_plan
 
-    total = load_plan(plan_path).total_samples  # fail here, not in a node, on a bad plan
+    plan = load_plan(plan_path)  # fail here, not in a node, on a bad plan
+    total, ts = plan.total_samples, plan.sample_time
+    plant_path = Path(plant_file).resolve() if plant_file else None
+    if plant_path is not None and not plant_path.is_file():
+        raise ExperimentError(f"plant file not found: {plant_path}")
     run_id = new_run_id()
     log_dir = bag_dir.parent / "logs" / f"{bag_dir.name}-{run_id}"
     log_dir.mkdir(parents=True, exist_ok=False)  # unique: never another run's logs
@@ -413,7 +422,8 @@ def run_experiment(
         "controller_node": [f"stall_timeout:={node_stall}"],
         "excitation_node": [f"plan_file:={ros_string(str(plan_path))}",
                             f"stall_timeout:={node_stall}"],
-        "plant_node": [f"stall_timeout:={node_stall}", f"start_timeout:={float(start_timeout)!r}"],
+        "plant_node": [f"stall_timeout:={node_stall}", f"start_timeout:={float(start_timeout)!r}"]
+        + ([f"plant_file:={ros_string(str(plant_path))}"] if plant_path is not None else []),
     }
     if extra_subscribers < 0:
         raise ExperimentError(f"extra_subscribers must be >= 0, got {extra_subscribers}")
@@ -448,7 +458,7 @@ def run_experiment(
         status = rec_.latest()[0] if rec_ is not None else None
         return ExperimentRun(bag_dir, ok, error, total, done, wall, codes, log_dir,
                              status or {}, timed, run_id,
-                             rec_ is not None and rec_.ready.is_set())
+                             rec_ is not None and rec_.ready.is_set(), ts)
 
     def died(name: str, code: int) -> str:
         why = procs[name].last_error()
@@ -460,7 +470,8 @@ def run_experiment(
     running = False
     done = 0
     try:
-        say(f"plan {plan_path.name}: {total} samples; bag {bag_dir}; run {run_id}")
+        say(f"plan {plan_path.name}: {total} samples at {1.0 / ts:g} Hz; bag {bag_dir}; "
+            f"run {run_id}" + (f"; plant {plant_path}" if plant_path is not None else ""))
         rec = start("recorder_node")
         t0 = time.monotonic()
         while not rec.ready.wait(0.1):
@@ -538,9 +549,9 @@ def run_experiment(
                               f"{_owing_node(procs, status)} [{beats}]", done, elapsed)
             if now >= next_report:
                 k_now = max(plant_k, 0)
-                rate = (k_now - rate_mark[1]) / (now - rate_mark[0]) / FS
+                rate = (k_now - rate_mark[1]) / (now - rate_mark[0]) * ts
                 rate_mark, next_report = (now, k_now), now + 1.0
-                rtf = k_now / elapsed / FS if elapsed > 0 else 0.0
+                rtf = k_now / elapsed * ts if elapsed > 0 else 0.0
                 say(f"{k_now}/{total} samples ({100.0 * k_now / total:.1f} %), recorded {done}, "
                     f"RTF {rtf:.2f} (last second {rate:.2f})")
                 if progress is not None:
@@ -555,7 +566,7 @@ def run_experiment(
         if conflicts:
             return result(False, f"recorder_node: {conflicts}", done, wall)
         say(f"complete: {done} samples, lockstep {timed / wall:.0f} samples/s, RTF "
-            f"{timed / wall / FS:.2f}; bag {bag_dir}")
+            f"{timed / wall * ts:.2f}; bag {bag_dir}")
         return result(True, "", done, wall, timed)
     finally:
         stop_all()

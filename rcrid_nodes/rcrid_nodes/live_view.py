@@ -8,12 +8,14 @@ printed app link). Channels (JSON encoding, one JSON schema each; :data:`CHANNEL
 ======================  ================================================================
 channel                 content
 ======================  ================================================================
-``/live/stage/y``       ``{k, t, values: [y1, y2]}`` every ``decimation``-th sample
+``/live/stage/y``       ``{k, t, values: [y_1, ..., y_n]}`` every ``decimation``-th sample
+                        (one value per axis of the plan, ``t = k Ts`` with the plan's Ts)
 ``/live/stage/u``       the same for u (and ``/live/excitation/r1``, ``/live/excitation/r2``)
 ``/live/progress``      samples complete on every topic, experiment, period, state
 ``/live/frf``           plant FRF ``P = T_r1 [C I]`` of each experiment group once its
-                        samples are complete: ``f_hz`` and ``P<i><j>_db`` (closed-loop
-                        estimate of :func:`rcrid_nodes.frf.closed_loop_frf`)
+                        samples are complete: ``axes``, ``f_hz`` and ``P<i><j>_db`` for
+                        output ``i`` and input ``j`` in ``1 .. n`` (closed-loop estimate of
+                        :func:`rcrid_nodes.frf.closed_loop_frf`)
 ``/live/bounds``        the set's guaranteed gain bounds ``alpha_sv_db``, ``beta_sv_db`` and
                         the nominal singular values over ``f_hz`` (published once)
 ``/live/summary``       gamma, J, J_bound, J_wc, guaranteed, informative, warnings
@@ -34,8 +36,6 @@ from typing import Any
 
 import numpy as np
 
-from rcrid_nodes.lti import TS
-
 #: The only interface the server binds (DDS and the live view stay on this machine).
 HOST = "127.0.0.1"
 #: Foxglove's default WebSocket port; 0 asks the system for a free one.
@@ -44,6 +44,8 @@ DEFAULT_PORT = 8765
 DEFAULT_DECIMATION = 25
 #: Most frequency points of a bounds message (the envelope is subsampled beyond).
 MAX_BOUND_POINTS = 4000
+#: Most axes of a plan (docs/any_stage.md): the FRF schema names ``P11_db`` .. ``P88_db``.
+MAX_AXES = 8
 
 _NUM = {"type": "number"}
 _NUMS = {"type": "array", "items": _NUM}
@@ -61,8 +63,10 @@ CHANNELS: dict[str, dict[str, Any]] = {
         "steady": {"type": "boolean"}, "state": {"type": "string"}}},
     "/live/frf": {"type": "object", "properties": {
         "experiments": {"type": "array", "items": {"type": "string"}},
-        "purpose": {"type": "string"}, "condition": {"type": "string"}, "f_hz": _NUMS,
-        **{f"P{i}{j}_db": _NUMS for i in (1, 2) for j in (1, 2)}}},
+        "purpose": {"type": "string"}, "condition": {"type": "string"},
+        "axes": {"type": "array", "items": {"type": "string"}}, "f_hz": _NUMS,
+        **{f"P{i}{j}_db": _NUMS for i in range(1, MAX_AXES + 1)
+           for j in range(1, MAX_AXES + 1)}}},
     "/live/bounds": {"type": "object", "properties": {
         "f_hz": _NUMS, "alpha_sv_db": _NUMS, "beta_sv_db": _NUMS,
         "nominal_sv_max_db": _NUMS, "nominal_sv_min_db": _NUMS}},
@@ -155,18 +159,20 @@ class LiveView:
         kw = {} if t is None else {"log_time": int(round(t * 1e9))}
         self._channels[channel].log(dict(message), **kw)
 
-    def log_samples(self, topic: str, k0: int, values: np.ndarray, decimation: int) -> None:
+    def log_samples(self, topic: str, k0: int, values: np.ndarray, decimation: int,
+                    sample_time: float) -> None:
         """Stream every ``decimation``-th sample of ``topic`` (exact values, as recorded).
 
-        ``values`` holds the samples ``k0 .. k0 + len(values) - 1``; those whose index is a
-        multiple of ``decimation`` are sent.
+        ``values`` holds the samples ``k0 .. k0 + len(values) - 1`` (one column per axis);
+        those whose index is a multiple of ``decimation`` are sent, at ``t = k *
+        sample_time``.
         """
         channel = SAMPLE_CHANNELS[topic]
         first = -(-k0 // decimation) * decimation
         for k in range(first, k0 + len(values), decimation):
-            row = values[k - k0]
-            self.log(channel, {"k": k, "t": k * TS, "values": [float(row[0]), float(row[1])]},
-                     t=k * TS)
+            t = k * sample_time
+            self.log(channel, {"k": k, "t": t, "values": [float(v) for v in values[k - k0]]},
+                     t=t)
 
     def close(self) -> None:
         """Stop the server."""
@@ -198,7 +204,7 @@ class LiveFeeder:
                 k0 = self.sent.get(topic, 0)
                 if n > k0:
                     self.view.log_samples(topic, k0, collector.values(topic)[k0:n],
-                                          self.decimation)
+                                          self.decimation, plan.sample_time)
                     self.sent[topic] = n
         p = collector.progress()
         self.view.log("/live/progress", {
@@ -214,6 +220,7 @@ class LiveFeeder:
         """
         from types import SimpleNamespace
 
+        from rcrid_nodes.collector import SAMPLE_FIELDS
         from rcrid_nodes.errors import RcridError
         from rcrid_nodes.frf import closed_loop_frf
 
@@ -225,12 +232,11 @@ class LiveFeeder:
             if names in self.frf_done or max(e.stop_sample for e in exps) > received:
                 continue
             self.frf_done.add(names)
+            plan = collector.plan
             record = SimpleNamespace(
-                plan=collector.plan, controller=collector.controller,
-                source=collector.source,
-                **{f: collector.values(t) for t, f in (("/stage/y", "y"), ("/stage/u", "u"),
-                                                      ("/excitation/r1", "r1"),
-                                                      ("/excitation/r2", "r2"))})
+                plan=plan, controller=collector.controller, source=collector.source,
+                sample_time=plan.sample_time, n_axes=len(plan.axes),
+                **{f: collector.values(t) for t, f in SAMPLE_FIELDS.items()})
             try:
                 frf = closed_loop_frf(record, experiments=names)
             except RcridError as exc:  # e.g. one experiment alone is not identifiable
@@ -239,8 +245,9 @@ class LiveFeeder:
             P = frf.plant
             self.view.log("/live/frf", {
                 "experiments": list(names), "purpose": purpose, "condition": condition,
-                "f_hz": frf.f.tolist(),
-                **{f"P{i + 1}{j + 1}_db": _db(P[:, i, j]) for i in range(2) for j in range(2)}})
+                "axes": list(plan.axes), "f_hz": frf.f.tolist(),
+                **{f"P{i + 1}{j + 1}_db": _db(P[:, i, j]) for i in range(P.shape[1])
+                   for j in range(P.shape[2])}})
 
     def publish_results(self, summary: Mapping[str, Any], arrays: Mapping[str, np.ndarray]) -> None:
         """Send the set's guaranteed gain bounds and the summary (end of the run)."""

@@ -35,7 +35,7 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.subscription import Subscription
 
 from rcrid_nodes.cdr import decode_string
-from rcrid_nodes.errors import CdrError
+from rcrid_nodes.errors import CdrError, ParameterError, RcridError
 from rcrid_nodes.runner_link import DONE_MARK, NODE_MODULES, RUN_ID_ENV, STATUS_MARK, send
 
 #: Exit status of a node whose configuration (parameters, files) is invalid.
@@ -48,7 +48,7 @@ class RigError(RuntimeError):
     """A runtime fault of a rig node (lockstep violation, stall); the message names it."""
 
 
-class ConfigError(ValueError):
+class ConfigError(ParameterError):
     """Invalid node configuration (parameter, plan or controller file); names the culprit."""
 
 
@@ -233,6 +233,25 @@ class LatchedOnce:
                            f"{self.topic} during the run (another publisher?): one plan and "
                            "one controller per run")
         return text
+
+
+def plan_from_latched(node: str, text: str) -> Any:
+    """The :class:`~rcrid_nodes.plan.Plan` of a latched ``/experiment/plan`` message text.
+
+    Every rig node takes the axes, the sample time, the schedule and the number of
+    samples from it, so they cannot disagree with the excitation node that resolved it.
+
+    Raises
+    ------
+    RigError
+        Naming the node when the text is not a valid resolved plan.
+    """
+    from rcrid_nodes.plan import Plan
+
+    try:
+        return Plan.from_json(text)
+    except RcridError as exc:
+        raise RigError(f"{node}: /experiment/plan is not a valid resolved plan: {exc}") from None
 
 
 class IdleTimer:

@@ -1,10 +1,14 @@
-"""Lockstep plant node: the simulated wafer stage on the ROS graph.
+"""Lockstep plant node: the simulated stage on the ROS graph.
 
 Publishes ``y[k]`` on ``/stage/y`` and ``/clock`` (sim time ``k * Ts``), waits for ``u[k]`` on
 ``/stage/u`` and only then steps the plant to ``k + 1`` (docs/design.md, "Lockstep
-protocol").  The condition schedule and the number of samples come from the latched
-``/experiment/plan``.  Exits 0 after the last sample, 1 on a lockstep fault (late,
-duplicated or missing ``u``), 2 on a bad parameter.
+protocol").  The axes, the sample time ``Ts``, the condition schedule and the number of
+samples come from the latched ``/experiment/plan``; the samples are
+``sensor_msgs/JointState`` (docs/any_stage.md, "Messages of the rig").  The plant is the
+built-in wafer stage, or the user's plant file in the parameter ``plant_file``
+(:func:`sim_plant.plant_file.load_plant_file`), whose sample time and axes must be the
+plan's.  Exits 0 after the last sample, 1 on a lockstep fault (late, duplicated or missing
+``u``), 2 on a bad parameter or a plant that does not fit the plan.
 """
 
 from __future__ import annotations
@@ -14,15 +18,13 @@ import time
 from collections import deque
 
 import numpy as np
-from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rcrid_nodes.cdr import decode_xy_stamped, encode_clock, encode_xy_stamped
-from rcrid_nodes.config_io import parse_json_text
-from rcrid_nodes.lti import TS
-from rcrid_nodes.plan import MAX_PLAN_JSON_BYTES
+from rcrid_nodes.cdr import encode_clock
+from rcrid_nodes.plan import Plan
 from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_CLOCK, TOPIC_PLAN, TOPIC_U, TOPIC_Y
 from rcrid_nodes.rawio import (
     ConfigError,
@@ -36,12 +38,16 @@ from rcrid_nodes.rawio import (
     StopRequest,
     declare_checked,
     node_main,
+    plan_from_latched,
     wait_acked,
     wait_until,
 )
-from sim_plant.model import NoiseConfig, PlantSimulator
+from rcrid_nodes.rig_messages import SampleCodecs
+from sim_plant.model import WAFER_STAGE, NoiseConfig, PlantSimulator
 
 PARAMETERS = (
+    ParamSpec("plant_file", "", "plant file (YAML: sample_time, axes, A B C D per operating "
+              "condition); empty: the built-in wafer stage"),
     ParamSpec("measurement_std", 2e-9, "std of the white measurement noise on y [m]", 0.0, 1e-3),
     ParamSpec("disturbance_std", 0.02, "std of the white input force disturbance [N]", 0.0, 100.0),
     ParamSpec("seed", 0, "seed of the noise streams", 0, 2**31 - 1),
@@ -53,12 +59,62 @@ PARAMETERS = (
 )
 
 
+class PlantMismatchError(ConfigError):
+    """The plant (file) does not fit the plan: another sample time or other axes."""
+
+
+def load_stage(path: str) -> object:
+    """The plant of the parameter ``plant_file``: the wafer stage, or the file's plant.
+
+    Raises
+    ------
+    ConfigError
+        Naming the parameter and the file when it cannot be read or is not a plant file.
+    """
+    if not path:
+        return WAFER_STAGE
+    from sim_plant.plant_file import load_plant_file
+
+    try:
+        return load_plant_file(path)
+    except (ValueError, OSError) as exc:  # every RcridError is a ValueError
+        raise ConfigError(f"plant_node: parameter 'plant_file' = {path!r}: {exc}") from exc
+
+
+def check_stage_fits(stage: object, plan: Plan, where: str) -> None:
+    """The plant's sample time and axes must be the plan's (docs/any_stage.md).
+
+    Sample times agree when their relative difference is at most 1e-9; axes are
+    compared by name when the plant names them, else by number.
+
+    Raises
+    ------
+    PlantMismatchError
+        Naming both sample times, or both axis lists, and ``where`` the plant came from.
+    """
+    ts = float(stage.sample_time)
+    if abs(ts - plan.sample_time) > 1e-9 * plan.sample_time:
+        raise PlantMismatchError(
+            f"plant_node: {where} has sample time {ts!r} s but the plan {plan.name!r} has "
+            f"{plan.sample_time!r} s: simulate the plan at the plant's rate")
+    axes = getattr(stage, "axes", None)  # a plant file names its axes
+    if axes is not None and tuple(axes) != tuple(plan.axes):
+        raise PlantMismatchError(f"plant_node: {where} has axes {list(axes)} but the plan "
+                                 f"{plan.name!r} has {list(plan.axes)}")
+    n = int(getattr(stage, "n_axes", len(plan.axes)))
+    if n != len(plan.axes):
+        raise PlantMismatchError(f"plant_node: {where} has {n} axes but the plan "
+                                 f"{plan.name!r} has {len(plan.axes)}: {list(plan.axes)}")
+
+
 class PlantNode(Node):
-    """Wafer-stage plant stepping once per received ``u[k]``."""
+    """Simulated plant stepping once per received ``u[k]``."""
 
     def __init__(self) -> None:
         super().__init__("plant_node")
         p = declare_checked(self, PARAMETERS)
+        self._plant_file = p["plant_file"]
+        self._stage = load_stage(self._plant_file)
         try:
             self._noise = NoiseConfig(p["measurement_std"], p["disturbance_std"], p["seed"])
         except ValueError as exc:
@@ -67,37 +123,38 @@ class PlantNode(Node):
         self._stall_timeout = p["stall_timeout"]
         self._pipeline = bool(p["pipeline"])
         self._start_timeout = p["start_timeout"]
-        self._y_pub = self.create_publisher(PointStamped, TOPIC_Y, EXPERIMENT_QOS)
+        self._y_pub = self.create_publisher(JointState, TOPIC_Y, EXPERIMENT_QOS)
         self._clock_pub = self.create_publisher(Clock, TOPIC_CLOCK, EXPERIMENT_QOS)
         self._loop = RawLoop(self)
         self._loop.subscribe(String, TOPIC_PLAN, LATCHED_QOS, self.on_plan)
-        self._u_sub = self._loop.subscribe(Vector3Stamped, TOPIC_U, EXPERIMENT_QOS, self.on_u)
+        self._u_sub = self._loop.subscribe(JointState, TOPIC_U, EXPERIMENT_QOS, self.on_u)
+        self._plan_obj: Plan | None = None
+        self._codecs: SampleCodecs | None = None
         self._schedule: list[tuple[int, str]] | None = None
         self._total = 0
         self._k = 0
-        self._u: deque[tuple[float, float]] = deque()  # u[k], u[k+1] (pipeline) received
+        self._u: deque[np.ndarray] = deque()  # u[k], u[k+1] (pipeline) received
         self._next_u = 0  # index the next u must carry
         self._heartbeat = Heartbeat("plant_node")
         self._plan = LatchedOnce("plant_node", TOPIC_PLAN)
         self._peers = RigPeers(self)
 
     def on_plan(self, raw: bytes) -> None:
-        """Take the condition schedule and sample count from the resolved plan JSON.
+        """Take axes, Ts, condition schedule and sample count from the resolved plan.
 
         Identical re-publications are ignored; a different plan is a fault (LatchedOnce).
+        A plant whose sample time or axes differ from the plan's is refused
+        (:class:`PlantMismatchError`).
         """
         first = self._plan.text is None
         text = self._plan.accept(raw)
         if not first:
             return
-        plan = parse_json_text(text, RigError, f"plant_node: {TOPIC_PLAN}",
-                               MAX_PLAN_JSON_BYTES, "MAX_PLAN_JSON_BYTES")
-        try:
-            schedule = [(int(s), str(c)) for s, c in plan["conditions"]]
-            total = int(plan["total_samples"])
-        except (ValueError, KeyError, TypeError) as exc:
-            raise RigError(f"plant_node: {TOPIC_PLAN} is not a resolved plan: {exc}") from exc
-        self._schedule, self._total = schedule, total
+        plan = plan_from_latched("plant_node", text)
+        check_stage_fits(self._stage, plan, f"plant_file {self._plant_file!r}"
+                         if self._plant_file else "the built-in wafer stage")
+        self._plan_obj, self._codecs = plan, SampleCodecs(plan)
+        self._schedule, self._total = plan.conditions, plan.total_samples
 
     def on_u(self, raw: bytes) -> None:
         """Accept ``u`` samples in order; anything else is a fault.
@@ -105,14 +162,17 @@ class PlantNode(Node):
         ``u[k]`` while ``y[k]`` is being answered, and with the pipeline also ``u[k+1]``
         (``y[k+1]`` is out before ``u[k]`` is consumed).
         """
-        k, ux, uy = decode_xy_stamped(raw)
+        if self._codecs is None:
+            raise RigError(f"plant_node: {TOPIC_U} delivered a sample before the plan on "
+                           f"{TOPIC_PLAN} (a controller of another run?)")
+        k, u = self._codecs.u.decode(raw)
         if k != self._next_u or k > self._k + 1:
             what = "duplicate or late" if k < self._next_u else "early"
             raise RigError(
                 f"plant_node: {TOPIC_U} delivered sample {k} ({what}) while waiting for "
                 f"u[{self._next_u}]"
             )
-        self._u.append((ux, uy))
+        self._u.append(u)
         self._next_u = k + 1
 
     def _y_subscribers(self) -> int:
@@ -149,12 +209,16 @@ class PlantNode(Node):
                 f"{TOPIC_U} publishers = {self._u_sub.get_publisher_count()} (need 1)"
             )
         try:
-            sim = PlantSimulator(self._schedule, self._noise)
+            sim = PlantSimulator(self._schedule, self._noise, stage=self._stage)
         except ValueError as exc:
             raise ConfigError(f"plant_node: plan from {TOPIC_PLAN} rejected: {exc}") from exc
         pipelined = self._pipeline and sim.input_delayed
-        self.get_logger().info(f"lockstep start: {self._total} samples, {self._schedule}"
-                               f"{', pipeline depth 2' if pipelined else ''}")
+        plan, codecs = self._plan_obj, self._codecs
+        encode_y, ts_ns = codecs.y.encode, codecs.sample_time_ns
+        self.get_logger().info(
+            f"lockstep start: {self._total} samples, axes {list(plan.axes)} at "
+            f"{1.0 / plan.sample_time:g} Hz, {self._schedule}, plant "
+            f"{self._plant_file or 'wafer stage'}{', pipeline depth 2' if pipelined else ''}")
         publish_y, publish_clock = self._y_pub.publish, self._clock_pub.publish
         spin_once, stall = self._loop.spin_once, self._stall_timeout
         t_loop = time.perf_counter()
@@ -167,14 +231,14 @@ class PlantNode(Node):
             self._k = k
             beat(k)
             if k == 0 or not pipelined:
-                publish_y(encode_xy_stamped(k, float(y[0]), float(y[1])))
-                publish_clock(encode_clock(k))
+                publish_y(encode_y(k, y))
+                publish_clock(encode_clock(k, ts_ns))
             if pipelined and k + 1 < self._total:
                 # y[k+1] does not depend on u[k] (one-sample input delay): out before u[k]
                 # arrives, so controller and plant work on two samples at once
                 y = sim.next_output()
-                publish_y(encode_xy_stamped(k + 1, float(y[0]), float(y[1])))
-                publish_clock(encode_clock(k + 1))
+                publish_y(encode_y(k + 1, y))
+                publish_clock(encode_clock(k + 1, ts_ns))
             idle.reset()
             while not self._u:
                 if spin_once(0.05) == 0:
@@ -190,18 +254,18 @@ class PlantNode(Node):
                             f"plant_node: stall: no u[{k}] on {TOPIC_U} for {limit} s "
                             f"(controller_node not answering)"
                         )
-            sim.step(np.array(self._u.popleft()))
+            sim.step(self._u.popleft())
             if not pipelined:
                 y = sim.output()
             if k == 0:  # time the lockstep rate from u[0] on: start-up discovery excluded
                 t_loop = time.perf_counter()
-        publish_clock(encode_clock(self._total))
+        publish_clock(encode_clock(self._total, ts_ns))
         loop_s = time.perf_counter() - t_loop  # for samples 1..N-1
         beat(self._total, "done", force=True, loop_s=loop_s, loop_samples=self._total - 1)
         wait_acked((self._y_pub, self._clock_pub), stall, lambda: beat(self._total, "ack"),
                    "plant_node", self._peers)
         self.get_logger().info(f"done: {self._total} samples, lockstep RTF "
-                               f"{(self._total - 1) * TS / max(loop_s, 1e-9):.2f}")
+                               f"{(self._total - 1) * plan.sample_time / max(loop_s, 1e-9):.2f}")
         return True
 
 

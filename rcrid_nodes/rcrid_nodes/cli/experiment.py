@@ -19,6 +19,9 @@ from rcrid_nodes.experiment import ExperimentError, config_path, run_experiment
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``rcrid experiment``."""
     parser.add_argument("--plan", default=None, help="plan YAML (default: config/default_plan.yaml)")
+    parser.add_argument("--plant-file", default=None, metavar="FILE", help="plant file "
+                        "(YAML: sample_time, axes, A B C D per operating condition) the "
+                        "simulated plant runs instead of the built-in wafer stage")
     parser.add_argument("--params", default=None, help="ROS 2 params file for the nodes "
                         "(default: config/rig.yaml)")
     parser.add_argument("--bag-name", default=None, help="bag directory name, any plain "
@@ -63,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
         plan = Path(args.plan) if args.plan else config_path("default_plan.yaml")
         run_ = run_experiment(plan, Path(args.output_dir) / name, domain_id=args.domain_id,
                               params_file=args.params, stall_timeout=args.stall_timeout,
-                              start_timeout=args.start_timeout, log=sys.stderr)
+                              start_timeout=args.start_timeout, log=sys.stderr,
+                              plant_file=args.plant_file)
     except (ExperimentError, ValueError, OSError) as exc:
         print(f"rcrid experiment: {exc}", file=sys.stderr)
         return 2

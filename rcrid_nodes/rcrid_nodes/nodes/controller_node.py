@@ -1,10 +1,12 @@
 """Controller node: ``u[k] = r1[k] + C (r2[k] - y[k])`` in lockstep, state kept exactly.
 
-Loads Cexp (``controller.cexp()``) or the discrete state-space controller in the
-``controller_file`` parameter, publishes its realization on the latched ``/controller/cexp``
-and answers every ``y[k]`` with ``u[k]`` as soon as ``r1[k]`` and ``r2[k]`` are there.  The
-number of samples comes from the latched ``/experiment/plan``; after ``u[N-1]`` the node
-waits until its messages are acknowledged and exits 0.
+Loads the discrete state-space controller in the ``controller_file`` parameter, or Cexp
+(``controller.cexp()`` for the plan's axes and sample time), checks that it is ``n x n``
+at the plan's ``Ts``, publishes its realization on the latched ``/controller/cexp`` and
+answers every ``y[k]`` with ``u[k]`` as soon as ``r1[k]`` and ``r2[k]`` are there.  The axes,
+``Ts`` and the number of samples come from the latched ``/experiment/plan``: the
+controller is published once the plan arrived.  After ``u[N-1]`` the node waits until its
+messages are acknowledged and exits 0.
 """
 
 from __future__ import annotations
@@ -12,12 +14,11 @@ from __future__ import annotations
 import sys
 
 import numpy as np
-from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rcrid_nodes.cdr import decode_xy_stamped, encode_string, encode_xy_stamped
-from rcrid_nodes.config_io import parse_json_text
+from rcrid_nodes.cdr import encode_string
 from rcrid_nodes.controller import (
     DiscreteController,
     cexp,
@@ -26,7 +27,6 @@ from rcrid_nodes.controller import (
     load_controller,
     validate_controller,
 )
-from rcrid_nodes.plan import MAX_PLAN_JSON_BYTES
 from rcrid_nodes.qos import (
     EXPERIMENT_QOS,
     LATCHED_QOS,
@@ -49,8 +49,10 @@ from rcrid_nodes.rawio import (
     StopRequest,
     declare_checked,
     node_main,
+    plan_from_latched,
     wait_acked,
 )
+from rcrid_nodes.rig_messages import SampleCodecs
 
 PARAMETERS = (
     ParamSpec("controller_file", "", "discrete state-space controller (.json/.yaml/.npz); "
@@ -61,79 +63,137 @@ PARAMETERS = (
 )
 
 
+class ControllerPlanMismatchError(ConfigError):
+    """The controller does not fit the plan: another number of axes or sample time."""
+
+
+def check_fits_plan(sys_c: object, plan: object, what: str) -> None:
+    """The controller must be ``n x n`` at the plan's ``Ts`` (relative 1e-9).
+
+    Raises
+    ------
+    ControllerPlanMismatchError
+        Naming ``what``, both sizes or both sample times.
+    """
+    n = len(plan.axes)
+    if (sys_c.ninputs, sys_c.noutputs) != (n, n):
+        raise ControllerPlanMismatchError(
+            f"controller_node: {what} is {sys_c.noutputs}x{sys_c.ninputs} but the plan "
+            f"{plan.name!r} has {n} axes {list(plan.axes)}: it must be {n}x{n}")
+    if abs(float(sys_c.dt) - plan.sample_time) > 1e-9 * plan.sample_time:
+        raise ControllerPlanMismatchError(
+            f"controller_node: {what} has dt = {float(sys_c.dt)!r} s but the plan "
+            f"{plan.name!r} has sample time {plan.sample_time!r} s")
+
+
 class ControllerNode(Node):
     """Runs the feedback controller once per sample."""
 
     def __init__(self) -> None:
         super().__init__("controller_node")
         p = declare_checked(self, PARAMETERS)
-        path = p["controller_file"]
-        try:
-            sys_c = load_controller(path) if path else cexp()
-            validate_controller(sys_c)
-            check_stabilizes_nominal(sys_c)
-        except (ValueError, OSError) as exc:
-            raise ConfigError(f"controller_node: parameter 'controller_file' = {path!r}: "
-                              f"{exc}") from exc
-        self._controller = DiscreteController(sys_c)
+        self._path = p["controller_file"]
+        self._file_controller = None
+        if self._path:  # checked on its own now; against the plan once that arrived
+            try:
+                self._file_controller = load_controller(self._path)
+                validate_controller(self._file_controller)
+                check_stabilizes_nominal(self._file_controller)
+            except (ValueError, OSError) as exc:
+                raise ConfigError(f"controller_node: parameter 'controller_file' = "
+                                  f"{self._path!r}: {exc}") from exc
+        self._controller: DiscreteController | None = None
         self._min_subscribers = p["min_subscribers"]
         self._stall_timeout = p["stall_timeout"]
         self._cexp_pub = self.create_publisher(String, TOPIC_CEXP, LATCHED_QOS)
-        cexp_text = controller_to_json(sys_c, name=path or "Cexp")
-        self._cexp_pub.publish(encode_string(cexp_text))
-        # a different controller on /controller/cexp (another publisher) is a fault
-        self._cexp = LatchedOnce("controller_node", TOPIC_CEXP, expected=cexp_text)
+        # a different controller on /controller/cexp (another publisher) is a fault; the
+        # expected text is set once this node published its own (after the plan)
+        self._cexp = LatchedOnce("controller_node", TOPIC_CEXP)
         self._plan = LatchedOnce("controller_node", TOPIC_PLAN)
         self._peers = RigPeers(self)
-        self._u_pub = self.create_publisher(Vector3Stamped, TOPIC_U, EXPERIMENT_QOS)
+        self._u_pub = self.create_publisher(JointState, TOPIC_U, EXPERIMENT_QOS)
         self._loop = RawLoop(self)
         self._loop.subscribe(String, TOPIC_PLAN, LATCHED_QOS, self.on_plan)
-        self._loop.subscribe(String, TOPIC_CEXP, LATCHED_QOS, self._cexp.accept)
-        self._loop.subscribe(PointStamped, TOPIC_Y, EXPERIMENT_QOS, self.on_y)
-        self._loop.subscribe(Vector3Stamped, TOPIC_R1, EXPERIMENT_QOS, self.on_r1)
-        self._loop.subscribe(PointStamped, TOPIC_R2, EXPERIMENT_QOS, self.on_r2)
+        self._loop.subscribe(String, TOPIC_CEXP, LATCHED_QOS, self.on_cexp)
+        self._loop.subscribe(JointState, TOPIC_Y, EXPERIMENT_QOS, self.on_y)
+        self._loop.subscribe(JointState, TOPIC_R1, EXPERIMENT_QOS, self.on_r1)
+        self._loop.subscribe(JointState, TOPIC_R2, EXPERIMENT_QOS, self.on_r2)
+        self._codecs: SampleCodecs | None = None
         self._total: int | None = None
-        self._y: dict[int, tuple[float, float]] = {}
-        self._r1: dict[int, tuple[float, float]] = {}
-        self._r2: dict[int, tuple[float, float]] = {}
+        self._y: dict[int, np.ndarray] = {}
+        self._r1: dict[int, np.ndarray] = {}
+        self._r2: dict[int, np.ndarray] = {}
+        self._foreign_cexp: list[bytes] = []  # /controller/cexp before our own was out
+        self._early: list[tuple[str, bytes]] = []  # samples before the plan (other topic)
+        self._store = {TOPIC_Y: self._y, TOPIC_R1: self._r1, TOPIC_R2: self._r2}
         self._next = {TOPIC_Y: 0, TOPIC_R1: 0, TOPIC_R2: 0}
         self._k = 0  # next u to compute
         self._heartbeat = Heartbeat("controller_node")
 
     def on_plan(self, raw: bytes) -> None:
-        """Number of samples of the run from the resolved plan (a different second: fault)."""
+        """Axes, Ts and number of samples from the resolved plan (a different second: fault).
+
+        Builds the controller for the plan (Cexp of the plan's axes and ``Ts``, or the
+        file's, which must fit them) and publishes it on ``/controller/cexp``.
+
+        Raises
+        ------
+        ConfigError
+            Naming the file when the controller does not fit the plan (size, ``dt``) or
+            does not stabilise the nominal plant.
+        """
         first = self._plan.text is None
         text = self._plan.accept(raw)
         if not first:
             return
-        try:
-            plan = parse_json_text(text, RigError, f"controller_node: {TOPIC_PLAN}",
-                                   MAX_PLAN_JSON_BYTES, "MAX_PLAN_JSON_BYTES")
-            self._total = int(plan["total_samples"])
-        except (ValueError, KeyError, TypeError) as exc:
-            raise RigError(f"controller_node: {TOPIC_PLAN} is not a resolved plan: {exc}") from exc
+        plan = plan_from_latched("controller_node", text)
+        if self._file_controller is not None:
+            sys_c = self._file_controller
+            check_fits_plan(sys_c, plan, f"parameter 'controller_file' = {self._path!r}")
+        else:
+            sys_c = cexp(n_axes=plan.n_axes, sample_time=plan.sample_time)
+        self._controller = DiscreteController(sys_c)
+        self._codecs, self._total = SampleCodecs(plan), plan.total_samples
+        cexp_text = controller_to_json(sys_c, name=self._path or "Cexp")
+        self._cexp.text = cexp_text
+        self._cexp_pub.publish(encode_string(cexp_text))
+        for other in self._foreign_cexp:
+            self._cexp.accept(other)
+        early, self._early = self._early, []
+        for topic, buf in early:  # samples that overtook the plan: decodable now
+            self._accept(topic, buf)
 
-    def _accept(self, topic: str, raw: bytes, store: dict[int, tuple[float, float]]) -> None:
-        k, x, y = decode_xy_stamped(raw)
+    def on_cexp(self, raw: bytes) -> None:
+        """``/controller/cexp``: only our own controller may be there (else a fault)."""
+        if self._cexp.text is None:
+            self._foreign_cexp.append(bytes(raw))  # checked once ours is out
+            return
+        self._cexp.accept(raw)
+
+    def _accept(self, topic: str, raw: bytes) -> None:
+        if self._codecs is None:  # the layout (axes, Ts) comes with the plan
+            self._early.append((topic, bytes(raw)))
+            return
+        k, values = self._codecs.by_topic[topic].decode(raw)
         expected = self._next[topic]
         if k != expected:
             what = "duplicate or late" if k < expected else "gap: samples missing"
             raise RigError(f"controller_node: {topic} delivered sample {k}, expected {expected} "
                            f"({what})")
         self._next[topic] = k + 1
-        store[k] = (x, y)
+        self._store[topic][k] = values
 
     def on_y(self, raw: bytes) -> None:
         """Measured position ``y[k]``."""
-        self._accept(TOPIC_Y, raw, self._y)
+        self._accept(TOPIC_Y, raw)
 
     def on_r1(self, raw: bytes) -> None:
         """Force reference ``r1[k]``."""
-        self._accept(TOPIC_R1, raw, self._r1)
+        self._accept(TOPIC_R1, raw)
 
     def on_r2(self, raw: bytes) -> None:
         """Position reference ``r2[k]``."""
-        self._accept(TOPIC_R2, raw, self._r2)
+        self._accept(TOPIC_R2, raw)
 
     def _u_subscribers(self) -> int:
         """Matched ``/stage/u`` readers of this run (stale rig nodes left out)."""
@@ -143,12 +203,10 @@ class ControllerNode(Node):
     def _compute_ready(self) -> None:
         """Answer every sample for which y, r1 and r2 are all there (in order)."""
         k = self._k
+        step, encode_u, publish = self._controller.step, self._codecs.u.encode, self._u_pub.publish
         while k in self._y and k in self._r1 and k in self._r2:
-            yx, yy = self._y.pop(k)
-            r1x, r1y = self._r1.pop(k)
-            r2x, r2y = self._r2.pop(k)
-            v = self._controller.step(np.array((r2x - yx, r2y - yy)))
-            self._u_pub.publish(encode_xy_stamped(k, r1x + float(v[0]), r1y + float(v[1])))
+            y, r1, r2 = self._y.pop(k), self._r1.pop(k), self._r2.pop(k)
+            publish(encode_u(k, r1 + step(r2 - y)))
             k += 1
         self._k = k
 

@@ -1,5 +1,8 @@
 """Excitation node: publishes the plan and the multisine references ``r1[k]``, ``r2[k]``.
 
+The references are ``sensor_msgs/JointState`` with the plan's axes (``r2`` in
+``position``, ``r1`` in ``effort``, stamps ``k * Ts`` with the plan's ``Ts``).
+
 Resolves the plan YAML in ``plan_file`` (default: the packaged ``config/default_plan.yaml``),
 publishes it on the latched ``/experiment/plan``, precomputes the whole reference signal
 and runs ``lead`` samples ahead of the plant: ``r[0..lead-1]`` at start, then refilled
@@ -12,11 +15,11 @@ from __future__ import annotations
 import sys
 import time
 
-from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.node import Node
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from rcrid_nodes.cdr import decode_xy_stamped, encode_string, encode_xy_stamped
+from rcrid_nodes.cdr import encode_string
 from rcrid_nodes.experiment import config_path
 from rcrid_nodes.plan import load_plan, plan_signal
 from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_PLAN, TOPIC_R1, TOPIC_R2, TOPIC_Y
@@ -34,6 +37,7 @@ from rcrid_nodes.rawio import (
     node_main,
     wait_acked,
 )
+from rcrid_nodes.rig_messages import SampleCodecs
 
 PARAMETERS = (
     ParamSpec("plan_file", "", "experiment plan YAML; empty: config/default_plan.yaml"),
@@ -57,7 +61,13 @@ class ExcitationNode(Node):
             plan = load_plan(path)
         except (ValueError, OSError) as exc:
             raise ConfigError(f"excitation_node: parameter 'plan_file' = {path!r}: {exc}") from exc
-        self._signal = plan_signal(plan)  # (N, 4): r2_x r2_y r1_x r1_y
+        try:
+            self._codecs = SampleCodecs(plan)
+        except ValueError as exc:
+            raise ConfigError(f"excitation_node: parameter 'plan_file' = {path!r}: {exc}") from exc
+        n = plan.n_axes
+        signal = plan_signal(plan)  # (N, 2n): r2 of every axis, then r1 (Plan.channels)
+        self._r2, self._r1 = signal[:, :n], signal[:, n:]
         self._total = plan.total_samples
         self._lead = p["lead"]
         self._poll_period = p["poll_period"]
@@ -69,23 +79,24 @@ class ExcitationNode(Node):
         # a different plan on /experiment/plan (another publisher) is a fault
         self._plan_seen = LatchedOnce("excitation_node", TOPIC_PLAN, expected=plan_text)
         self._peers = RigPeers(self)
-        self._r1_pub = self.create_publisher(Vector3Stamped, TOPIC_R1, EXPERIMENT_QOS)
-        self._r2_pub = self.create_publisher(PointStamped, TOPIC_R2, EXPERIMENT_QOS)
+        self._r1_pub = self.create_publisher(JointState, TOPIC_R1, EXPERIMENT_QOS)
+        self._r2_pub = self.create_publisher(JointState, TOPIC_R2, EXPERIMENT_QOS)
         self._loop = RawLoop(self)
-        self._loop.subscribe(PointStamped, TOPIC_Y, EXPERIMENT_QOS, self.on_y)
+        self._loop.subscribe(JointState, TOPIC_Y, EXPERIMENT_QOS, self.on_y)
         self._loop.subscribe(String, TOPIC_PLAN, LATCHED_QOS, self._plan_seen.accept)
         self._next_y = 0
         self._next_r = 0
         self._streaming = False  # no reference before every subscriber is matched
         self._heartbeat = Heartbeat("excitation_node")
-        self.get_logger().info(f"plan {plan.name!r} from {path}: {self._total} samples")
+        self.get_logger().info(f"plan {plan.name!r} from {path}: {self._total} samples, "
+                               f"axes {list(plan.axes)} at {1.0 / plan.sample_time:g} Hz")
 
     def _publish_until(self, stop_k: int) -> None:
         """Publish references up to (excluding) ``stop_k`` (capped at N)."""
-        s = self._signal
+        r1, r2, codecs = self._r1, self._r2, self._codecs
         for k in range(self._next_r, min(stop_k, self._total)):
-            self._r2_pub.publish(encode_xy_stamped(k, float(s[k, 0]), float(s[k, 1])))
-            self._r1_pub.publish(encode_xy_stamped(k, float(s[k, 2]), float(s[k, 3])))
+            self._r2_pub.publish(codecs.r2.encode(k, r2[k]))
+            self._r1_pub.publish(codecs.r1.encode(k, r1[k]))
             self._next_r = k + 1
 
     def on_y(self, raw: bytes) -> None:
@@ -94,7 +105,7 @@ class ExcitationNode(Node):
         Refilling in bursts of lead/2 (instead of one r per y) lets the controller and the
         recorder take the references in batches: fewer wake-ups on the shared cores.
         """
-        k = decode_xy_stamped(raw)[0]
+        k = self._codecs.y.decode(raw)[0]
         if k != self._next_y:
             raise RigError(f"excitation_node: {TOPIC_Y} delivered sample {k}, expected "
                            f"{self._next_y}")

@@ -277,11 +277,11 @@ def _load_config(path: str) -> Any:
     """Pipeline configuration from ``path`` (``None`` = the pipeline's defaults)."""
     if not path:
         return None
-    from rcrid_nodes.cli.analyze import load_config
+    from rcrid_nodes.pipeline import PipelineConfig
     from rcrid_nodes.rawio import ConfigError
 
     try:
-        return load_config(path)
+        return PipelineConfig.from_yaml(path)  # YAML is a superset of JSON
     except (OSError, ValueError) as exc:
         raise ConfigError(f"identification: parameter 'config' = {path!r}: {exc}") from exc
 

@@ -5,10 +5,11 @@ Subscribes raw (``raw=True``) to ``/stage/y``, ``/stage/u``, ``/excitation/r1``,
 recorder is never overwritten, the writers resend) and to the latched
 ``/experiment/plan`` and ``/controller/cexp``; writes with
 :class:`rcrid_nodes.bag.BagWriter` to ``<output_dir>/<bag_name>/``.  The sample index of
-every message is checked, so a dropped, duplicated or reordered sample is counted and
-reported (``/recorder/status``, the runner's status line), never silent.  SIGINT / SIGTERM
-finalise the bag (summary, ``metadata.yaml``); chunks are flushed at least every second,
-so a SIGKILL loses at most the last second.
+every message is checked (on the grid ``k * Ts`` of the plan's ``Ts``, from the latched
+plan; stamps that come before the plan are checked once it is there), so a dropped,
+duplicated or reordered sample is counted and reported (``/recorder/status``, the
+runner's status line), never silent.  SIGINT / SIGTERM finalise the bag (summary,
+``metadata.yaml``); chunks are flushed at least every second, so a SIGKILL loses at most the last second.
 
 The runner gets one machine-readable line per status tick (:mod:`rcrid_nodes.runner_link`,
 not stdout): ``RCRID_READY {json}`` once, then ``RCRID_STATUS {json}``.
@@ -28,9 +29,8 @@ from rclpy.node import Node
 from rclpy.qos import ReliabilityPolicy
 
 from rcrid_nodes.bag import BagWriter
-from rcrid_nodes.cdr import decode_string
-from rcrid_nodes.errors import BagError
-from rcrid_nodes.lti import TS_NS
+from rcrid_nodes.cdr import decode_string, sample_time_ns
+from rcrid_nodes.errors import BagError, RcridError
 from rcrid_nodes.qos import (
     READER_QOS,
     RECORDED_TOPICS,
@@ -68,9 +68,13 @@ MIN_DEPTH = 2500
 
 
 class TopicTally:
-    """Count and index check of one recorded topic."""
+    """Count and index check of one recorded topic.
 
-    __slots__ = ("count", "last", "faults", "first_fault", "conflict")
+    The index of a stamp needs the plan's ``Ts``: stamps seen before it are kept
+    (``pending``) and checked by :meth:`set_sample_time`.
+    """
+
+    __slots__ = ("count", "last", "faults", "first_fault", "conflict", "ts_ns", "pending")
 
     def __init__(self) -> None:
         self.count = 0
@@ -78,6 +82,30 @@ class TopicTally:
         self.faults = 0
         self.first_fault = ""
         self.conflict = ""  # latched topics: a second, different message (named)
+        self.ts_ns = 0  # the plan's Ts [ns]; 0 before the plan arrived
+        self.pending: list[int] = []
+
+    def stamp(self, t_ns: int) -> None:
+        """Check one sample stamp: the next index ``last + 1`` on the ``Ts`` grid."""
+        self.count += 1
+        if not self.ts_ns:
+            self.pending.append(t_ns)
+            return
+        k, rem = divmod(t_ns, self.ts_ns)
+        if rem or k != self.last + 1:
+            self.faults += 1
+            if not self.first_fault:
+                self.first_fault = (f"sample {k} after {self.last}" if not rem else
+                                    f"stamp {t_ns} ns off the Ts grid ({self.ts_ns} ns)")
+        self.last = k
+
+    def set_sample_time(self, ts_ns: int) -> None:
+        """The plan's ``Ts`` arrived: check the stamps seen so far."""
+        self.ts_ns = ts_ns
+        pending, self.pending = self.pending, []
+        self.count -= len(pending)
+        for t_ns in pending:
+            self.stamp(t_ns)
 
     def as_dict(self) -> dict[str, object]:
         """JSON-safe summary."""
@@ -132,21 +160,14 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {len(RECORDED_TOPICS)} topics to {self.bag_dir}")
 
     def _sample_handler(self, topic: str) -> Callable[[bytes], None]:
-        tally, write, unpack = self._tally[topic], self._writer.write, _STAMP.unpack_from
+        stamp, write, unpack = self._tally[topic].stamp, self._writer.write, _STAMP.unpack_from
 
         def on_sample(raw: bytes) -> None:
             # log time = the sample's own stamp k*Ts: the bag is in sim time, deterministic
             sec, nanosec = unpack(raw, 4)
             t_ns = sec * 1_000_000_000 + nanosec
             write(topic, t_ns, raw)
-            k, rem = divmod(t_ns, TS_NS)
-            if rem or k != tally.last + 1:
-                tally.faults += 1
-                if not tally.first_fault:
-                    tally.first_fault = (f"sample {k} after {tally.last}" if not rem else
-                                         f"stamp {t_ns} ns off the Ts grid")
-            tally.last = k
-            tally.count += 1
+            stamp(t_ns)
 
         return on_sample
 
@@ -167,6 +188,8 @@ class RecorderNode(Node):
             tally.last = 0
             if not first:
                 first.append(text)
+                if topic == TOPIC_PLAN:
+                    self._plan_arrived(text)
             elif text != first[0] and not tally.conflict:
                 tally.conflict = (f"a second, different message on the latched {topic} "
                                   f"(message {tally.count}: {len(text)} characters, the first "
@@ -174,6 +197,23 @@ class RecorderNode(Node):
                 self.get_logger().error(f"recorder_node: {tally.conflict}")
 
         return on_latched
+
+    def _plan_arrived(self, text: str) -> None:
+        """The first plan: its ``Ts`` is the stamp grid of every sample topic.
+
+        A plan that does not parse is recorded all the same (the bag is the evidence)
+        and named as the plan topic's conflict, which fails the run.
+        """
+        from rcrid_nodes.plan import Plan
+
+        try:
+            ts_ns = sample_time_ns(Plan.from_json(text).sample_time)
+        except RcridError as exc:
+            self._tally[TOPIC_PLAN].conflict = f"not a valid resolved plan: {exc}"
+            return
+        for topic, tally in self._tally.items():
+            if topic not in _LATCHED:
+                tally.set_sample_time(ts_ns)
 
     def check_publishers(self) -> None:
         """Once per topic: every publisher must offer reliable QoS (else samples may drop)."""
