@@ -4,9 +4,12 @@
 or a bag) one at a time, stores every sample by its index ``k`` into arrays preallocated
 from the plan (``total_samples``), and checks the recording contract as it goes: the index
 of each sample topic runs 0, 1, ..., N-1 with nothing missing, duplicated or beyond the
-plan. Once every sample of the plan and the controller have arrived it builds the same
-:class:`~rcrid_nodes.bag.ExperimentRecord` that :func:`rcrid_nodes.bag.read_bag` returns for
-the bag of the run, so the live and the offline results come from identical inputs.
+plan. The samples are the rig's ``sensor_msgs/JointState`` messages with the plan's axes
+and ``Ts`` (:class:`rcrid_nodes.rig_messages.SampleCodecs`); messages that come before the
+plan are kept and decoded once it is there. Once every sample of the plan and the
+controller have arrived it builds the same :class:`~rcrid_nodes.bag.ExperimentRecord` that
+:func:`rcrid_nodes.bag.read_bag` returns for the bag of the run, so the live and the
+offline results come from identical inputs.
 """
 
 from __future__ import annotations
@@ -16,19 +19,16 @@ from typing import Any
 
 import numpy as np
 
-from rcrid_nodes.cdr import decode_string, decode_xy_stamped
+from rcrid_nodes.cdr import decode_string
 from rcrid_nodes.errors import CdrError, NonFiniteSampleError, RcridError, SampleIndexError
 from rcrid_nodes.plan import Plan
+from rcrid_nodes.rig_messages import SampleCodecs
+from rcrid_nodes.topics import SAMPLES, by_role
 
-#: Sample topics -> ExperimentRecord field (docs/design.md, "Topics").
-SAMPLE_FIELDS: dict[str, str] = {
-    "/stage/y": "y",
-    "/stage/u": "u",
-    "/excitation/r1": "r1",
-    "/excitation/r2": "r2",
-}
-PLAN_TOPIC = "/experiment/plan"
-CONTROLLER_TOPIC = "/controller/cexp"
+#: Sample topics -> ExperimentRecord field (:data:`rcrid_nodes.topics.SAMPLES`).
+SAMPLE_FIELDS: dict[str, str] = {t.name: t.role for t in SAMPLES}
+PLAN_TOPIC = by_role("plan").name
+CONTROLLER_TOPIC = by_role("controller").name
 
 #: Messages kept while waiting for the plan (the latched plan normally comes first).
 MAX_PENDING = 200_000
@@ -96,6 +96,7 @@ class SampleCollector:
         self._controller_json: str | None = None
         self._pending: list[tuple[str, bytes]] = []
         self._values: dict[str, np.ndarray] = {}
+        self._codecs: SampleCodecs | None = None
         self._next = dict.fromkeys(SAMPLE_FIELDS, 0)
 
     # -- inputs -----------------------------------------------------------------------
@@ -145,11 +146,12 @@ class SampleCollector:
             return
         try:
             plan = Plan.from_json(text)
+            codecs = SampleCodecs(plan)
         except ValueError as exc:
             raise CollectorError(f"{self.source}: {PLAN_TOPIC}: {exc}") from None
         n = plan.total_samples
-        self.plan, self.plan_json = plan, text
-        self._values = {t: np.full((n, 2), np.nan) for t in SAMPLE_FIELDS}
+        self.plan, self.plan_json, self._codecs = plan, text, codecs
+        self._values = {t: np.full((n, len(plan.axes)), np.nan) for t in SAMPLE_FIELDS}
         pending, self._pending = self._pending, []
         for topic, buf in pending:
             self._add_sample(topic, buf)
@@ -169,7 +171,7 @@ class SampleCollector:
 
     def _add_sample(self, topic: str, buf: bytes) -> None:
         try:
-            k, x, y = decode_xy_stamped(buf)
+            k, values = self._codecs.by_topic[topic].decode(buf)
         except CdrError as exc:
             raise CollectorError(f"{self.source}: {topic}: {exc}") from None
         expected = self._next[topic]
@@ -187,11 +189,11 @@ class SampleCollector:
                 f"{self.source}: {topic}: sample index {k} is beyond the plan "
                 f"(total_samples {self._values[topic].shape[0]})"
             )
-        if not (np.isfinite(x) and np.isfinite(y)):
-            raise NonFiniteSampleError(f"{self.source}: {topic}: sample {k} is not finite ({x}, {y})")
         row = self._values[topic][k]
-        row[0] = x
-        row[1] = y
+        row[:] = values
+        if not np.isfinite(row).all():
+            row[:] = np.nan
+            raise NonFiniteSampleError(f"{self.source}: {topic}: sample {k} is not finite {values}")
         self._next[topic] = k + 1
 
     # -- state ------------------------------------------------------------------------
@@ -210,14 +212,14 @@ class SampleCollector:
         return dict(self._next)
 
     def values(self, topic: str) -> np.ndarray:
-        """Read-only view of the ``(total_samples, 2)`` array of a sample topic.
+        """Read-only view of the ``(total_samples, n_axes)`` array of a sample topic.
 
         NaN where no sample arrived yet; the first ``counts()[topic]`` rows are complete.
         """
         if topic not in SAMPLE_FIELDS:
             raise CollectorError(f"{self.source}: {topic!r} is not a sample topic")
         if topic not in self._values:
-            return np.empty((0, 2))
+            return np.empty((0, 0))
         v = self._values[topic].view()
         v.flags.writeable = False
         return v

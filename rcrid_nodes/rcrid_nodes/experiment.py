@@ -52,10 +52,11 @@ from rcrid_nodes.runner_link import (  # noqa: F401 - NODE_MODULES, RUN_ID_ENV r
     STATUS_FD_ENV,
     STATUS_MARK,
 )
+from rcrid_nodes.topics import SAMPLES
 
 #: Nodes in the lockstep loop; each exits 0 by itself after the last sample.
 LOCKSTEP_NODES: tuple[str, ...] = ("controller_node", "excitation_node", "plant_node")
-_SAMPLE_TOPICS = ("/stage/y", "/stage/u", "/excitation/r1", "/excitation/r2")
+_SAMPLE_TOPICS = tuple(t.name for t in SAMPLES)
 #: Default ``min_subscribers`` of the publishing nodes (the rig's own subscribers).
 _MIN_SUBSCRIBERS = {"plant_node": 3, "controller_node": 2, "excitation_node": 2}
 #: Bag names the runner refuses: ``logs`` is the node-log folder next to the bags.

@@ -14,14 +14,7 @@ from __future__ import annotations
 from typing import Any
 
 from rcrid_nodes.cdr import JointStateLayout, sample_time_ns
-
-#: Sample topic -> (ExperimentRecord field, JointState array holding the values).
-SAMPLE_FIELDS: dict[str, tuple[str, str]] = {
-    "/stage/y": ("y", "position"),
-    "/stage/u": ("u", "effort"),
-    "/excitation/r1": ("r1", "effort"),
-    "/excitation/r2": ("r2", "position"),
-}
+from rcrid_nodes.topics import SAMPLES
 
 
 class SampleCodecs:
@@ -35,7 +28,8 @@ class SampleCodecs:
     Attributes
     ----------
     y, u, r1, r2 : rcrid_nodes.cdr.JointStateLayout
-        Layout of ``/stage/y``, ``/stage/u``, ``/excitation/r1``, ``/excitation/r2``.
+        Layout of ``/stage/y``, ``/stage/u``, ``/excitation/r1``, ``/excitation/r2``
+        (topic, field: :data:`rcrid_nodes.topics.SAMPLES`).
     by_topic : dict of str to JointStateLayout
         The same, by topic name.
     sample_time_ns : int
@@ -54,11 +48,6 @@ class SampleCodecs:
     def __init__(self, plan: Any) -> None:
         self.sample_time_ns = sample_time_ns(plan.sample_time)
         axes = tuple(plan.axes)
-        self.by_topic: dict[str, JointStateLayout] = {
-            topic: JointStateLayout(axes, field, self.sample_time_ns)
-            for topic, (_record_field, field) in SAMPLE_FIELDS.items()
-        }
-        self.y = self.by_topic["/stage/y"]
-        self.u = self.by_topic["/stage/u"]
-        self.r1 = self.by_topic["/excitation/r1"]
-        self.r2 = self.by_topic["/excitation/r2"]
+        by_role = {t.role: JointStateLayout(axes, t.field, self.sample_time_ns) for t in SAMPLES}
+        self.by_topic: dict[str, JointStateLayout] = {t.name: by_role[t.role] for t in SAMPLES}
+        self.y, self.u, self.r1, self.r2 = (by_role[r] for r in ("y", "u", "r1", "r2"))

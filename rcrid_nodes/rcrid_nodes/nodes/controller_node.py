@@ -181,7 +181,7 @@ class ControllerNode(Node):
             raise RigError(f"controller_node: {topic} delivered sample {k}, expected {expected} "
                            f"({what})")
         self._next[topic] = k + 1
-        self._store[topic][k] = values
+        self._store[topic][k] = np.array(values)
 
     def on_y(self, raw: bytes) -> None:
         """Measured position ``y[k]``."""

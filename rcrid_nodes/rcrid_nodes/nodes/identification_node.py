@@ -25,16 +25,15 @@ import traceback
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.node import Node
-from std_msgs.msg import String
 
 from rcrid_nodes import result_msgs
 from rcrid_nodes.collector import CONTROLLER_TOPIC, PLAN_TOPIC, SampleCollector
 from rcrid_nodes.errors import RcridError
 from rcrid_nodes.live_view import DEFAULT_DECIMATION, DEFAULT_PORT
-from rcrid_nodes.qos import LATCHED_QOS, LISTENER_QOS, TOPIC_R1, TOPIC_R2, TOPIC_U, TOPIC_Y
+from rcrid_nodes.qos import LATCHED_QOS, LISTENER_QOS, message_class
 from rcrid_nodes.rawio import ParamSpec, RawLoop, RigError, StopRequest, declare_checked, node_main
+from rcrid_nodes.topics import TOPICS, by_name
 
 PARAMS = (
     ParamSpec("results_dir", "results/live", "folder the results files are written to ('' = none)"),
@@ -53,14 +52,10 @@ PARAMS = (
 #: Seconds between live-view updates (10 Hz).
 LIVE_PERIOD = 0.1
 
-#: Topic -> message class of every subscription.
-INPUT_TOPICS: dict[str, type] = {
-    PLAN_TOPIC: String,
-    CONTROLLER_TOPIC: String,
-    TOPIC_Y: PointStamped,
-    TOPIC_U: Vector3Stamped,
-    TOPIC_R1: Vector3Stamped,
-    TOPIC_R2: PointStamped,
+#: Topic -> message type of every subscription: the plan, the controller and the four
+#: sample topics (:data:`rcrid_nodes.topics.TOPICS`).
+INPUT_TOPICS: dict[str, str] = {
+    t.name: t.msgtype for t in TOPICS if t.is_sample or t.name in (PLAN_TOPIC, CONTROLLER_TOPIC)
 }
 
 
@@ -74,8 +69,9 @@ class IdentificationNode(Node):
         self.collector = SampleCollector(self.params["source"])
         self.loop = RawLoop(self)
         for topic, msg_type in INPUT_TOPICS.items():
-            qos = LATCHED_QOS if msg_type is String else LISTENER_QOS
-            self.loop.subscribe(msg_type, topic, qos, lambda buf, t=topic: self.on_message(t, buf))
+            qos = LISTENER_QOS if by_name(topic).is_sample else LATCHED_QOS
+            self.loop.subscribe(message_class(msg_type), topic, qos,
+                                lambda buf, t=topic: self.on_message(t, buf))
         self.status_pub = self.create_publisher(DiagnosticArray, result_msgs.TOPIC_STATUS, LATCHED_QOS)
         self.result_pubs = {
             topic: self.create_publisher(msg_type, topic, LATCHED_QOS)

@@ -37,7 +37,6 @@ from rosgraph_msgs.msg import Clock
 from rcrid_nodes.bag import bag_info, iter_raw_messages
 from rcrid_nodes.cdr import encode_clock
 from rcrid_nodes.errors import BagError
-from rcrid_nodes.lti import TS_NS
 from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_CLOCK, TOPIC_QOS, message_class
 from rcrid_nodes.rawio import ConfigError, ParamSpec, RigError, StopRequest, declare_checked, node_main
 
@@ -104,8 +103,9 @@ class PlayerNode(Node):
                 delay = t_wall0 + (log_ns - t_log0) * 1e-9 / rate - time.monotonic()
                 if delay > 0.0005:
                     time.sleep(delay)
-            if self.synth_clock and log_ns != last_clock and log_ns % TS_NS == 0:
-                self.publishers_by_topic[TOPIC_CLOCK].publish(encode_clock(log_ns // TS_NS))
+            if self.synth_clock and log_ns != last_clock:
+                # a Clock at the log time itself (any sample time: a grid of 1 ns)
+                self.publishers_by_topic[TOPIC_CLOCK].publish(encode_clock(log_ns, 1))
                 last_clock = log_ns
             self.publishers_by_topic[topic].publish(data)
             self.published += 1
