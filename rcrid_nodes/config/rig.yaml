@@ -1,9 +1,11 @@
 # rcrid rig: parameters of the four node processes (ROS 2 params-file format).
 # `rcrid experiment --params FILE` passes this file to every node; each node refuses
 # unknown parameters and checks types and ranges (`ros2 param describe` shows them).
-# The runner overrides plan_file, output_dir, bag_name and the stall timeouts.
+# The runner overrides plan_file, output_dir, bag_name and the stall timeouts, and
+# plant_file / controller_file when given (`--plant-file`, `--controller`).
 plant_node:
   ros__parameters:
+    plant_file: ""              # empty: the built-in wafer stage; else a plant file (YAML)
     measurement_std: 2.0e-9     # white measurement noise on y [m]
     disturbance_std: 0.02       # white input force disturbance [N]
     seed: 0                     # noise seed

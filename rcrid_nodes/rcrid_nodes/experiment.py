@@ -352,6 +352,7 @@ def run_experiment(
     log: IO[str] | None = None,
     extra_subscribers: int = 0,
     plant_file: str | os.PathLike[str] | None = None,
+    controller_file: str | os.PathLike[str] | None = None,
 ) -> ExperimentRun:
     """Run one experiment plan on the rig and record it to ``bag_dir``.
 
@@ -382,8 +383,11 @@ def run_experiment(
         published before they are matched.
     plant_file : path, optional
         Plant file (``sim_plant.plant_file``) the plant node simulates instead of the
-        built-in wafer stage (its parameter ``plant_file``); its sample time must equal
-        the plan's.
+        built-in wafer stage (its parameter ``plant_file``); its sample time and axes
+        must be the plan's.
+    controller_file : path, optional
+        Controller the controller node runs instead of Cexp (its parameter
+        ``controller_file``); ``n x n`` at the plan's sample time.
 
     Returns
     -------
@@ -406,9 +410,13 @@ def run_experiment(
 
     plan = load_plan(plan_path)  # fail here, not in a node, on a bad plan
     total, ts = plan.total_samples, plan.sample_time
-    plant_path = Path(plant_file).resolve() if plant_file else None
-    if plant_path is not None and not plant_path.is_file():
-        raise ExperimentError(f"plant file not found: {plant_path}")
+    files = {}
+    for what, given in (("plant_file", plant_file), ("controller_file", controller_file)):
+        if given:
+            files[what] = Path(given).resolve()
+            if not files[what].is_file():
+                raise ExperimentError(f"{what.replace('_', ' ')} not found: {files[what]}")
+    plant_path = files.get("plant_file")
     run_id = new_run_id()
     log_dir = bag_dir.parent / "logs" / f"{bag_dir.name}-{run_id}"
     log_dir.mkdir(parents=True, exist_ok=False)  # unique: never another run's logs
@@ -420,7 +428,9 @@ def run_experiment(
         # strings quoted: a bag named 2024, true or [a] must not reach ROS as int/bool/list
         "recorder_node": [f"output_dir:={ros_string(str(bag_dir.parent))}",
                           f"bag_name:={ros_string(bag_dir.name)}"],
-        "controller_node": [f"stall_timeout:={node_stall}"],
+        "controller_node": [f"stall_timeout:={node_stall}"]
+        + ([f"controller_file:={ros_string(str(files['controller_file']))}"]
+           if "controller_file" in files else []),
         "excitation_node": [f"plan_file:={ros_string(str(plan_path))}",
                             f"stall_timeout:={node_stall}"],
         "plant_node": [f"stall_timeout:={node_stall}", f"start_timeout:={float(start_timeout)!r}"]

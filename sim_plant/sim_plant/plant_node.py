@@ -43,13 +43,15 @@ from rcrid_nodes.rawio import (
     wait_until,
 )
 from rcrid_nodes.rig_messages import SampleCodecs
-from sim_plant.model import WAFER_STAGE, NoiseConfig, PlantSimulator
+from sim_plant.model import WAFER_STAGE, NoiseConfig, PlantSimulator, Stage
 
 PARAMETERS = (
     ParamSpec("plant_file", "", "plant file (YAML: sample_time, axes, A B C D per operating "
               "condition); empty: the built-in wafer stage"),
-    ParamSpec("measurement_std", 2e-9, "std of the white measurement noise on y [m]", 0.0, 1e-3),
-    ParamSpec("disturbance_std", 0.02, "std of the white input force disturbance [N]", 0.0, 100.0),
+    ParamSpec("measurement_std", 2e-9, "std of the white measurement noise on y [m]; a "
+              "plant file's own noise levels replace it", 0.0, 1e-3),
+    ParamSpec("disturbance_std", 0.02, "std of the white input force disturbance [N]; a "
+              "plant file's own noise levels replace it", 0.0, 100.0),
     ParamSpec("seed", 0, "seed of the noise streams", 0, 2**31 - 1),
     ParamSpec("min_subscribers", 3, "matched /stage/y subscriptions before y[0] is sent", 0, 64),
     ParamSpec("stall_timeout", 10.0, "max wait for u[k] before giving up [s]", 0.1, 3600.0),
@@ -63,7 +65,7 @@ class PlantMismatchError(ConfigError):
     """The plant (file) does not fit the plan: another sample time or other axes."""
 
 
-def load_stage(path: str) -> object:
+def load_stage(path: str) -> Stage:
     """The plant of the parameter ``plant_file``: the wafer stage, or the file's plant.
 
     Raises
@@ -81,11 +83,11 @@ def load_stage(path: str) -> object:
         raise ConfigError(f"plant_node: parameter 'plant_file' = {path!r}: {exc}") from exc
 
 
-def check_stage_fits(stage: object, plan: Plan, where: str) -> None:
+def check_stage_fits(stage: Stage, plan: Plan, where: str) -> None:
     """The plant's sample time and axes must be the plan's (docs/any_stage.md).
 
-    Sample times agree when their relative difference is at most 1e-9; axes are
-    compared by name when the plant names them, else by number.
+    Sample times agree when their relative difference is at most 1e-9; the axes must
+    be the same names in the same order.
 
     Raises
     ------
@@ -97,14 +99,29 @@ def check_stage_fits(stage: object, plan: Plan, where: str) -> None:
         raise PlantMismatchError(
             f"plant_node: {where} has sample time {ts!r} s but the plan {plan.name!r} has "
             f"{plan.sample_time!r} s: simulate the plan at the plant's rate")
-    axes = getattr(stage, "axes", None)  # a plant file names its axes
-    if axes is not None and tuple(axes) != tuple(plan.axes):
-        raise PlantMismatchError(f"plant_node: {where} has axes {list(axes)} but the plan "
-                                 f"{plan.name!r} has {list(plan.axes)}")
-    n = int(getattr(stage, "n_axes", len(plan.axes)))
-    if n != len(plan.axes):
-        raise PlantMismatchError(f"plant_node: {where} has {n} axes but the plan "
-                                 f"{plan.name!r} has {len(plan.axes)}: {list(plan.axes)}")
+    if tuple(stage.axes) != tuple(plan.axes):
+        raise PlantMismatchError(f"plant_node: {where} has axes {list(stage.axes)} but the "
+                                 f"plan {plan.name!r} has {list(plan.axes)}")
+
+
+def plant_noise(stage: Stage, p: dict[str, object]) -> NoiseConfig:
+    """Noise of the simulation: a plant file's own levels, else the node's parameters.
+
+    The levels are the plant file's ``noise`` when it has one, else the parameters
+    ``measurement_std`` and ``disturbance_std``; the seed is always the parameter ``seed``.
+
+    Raises
+    ------
+    ConfigError
+        If the levels are invalid.
+    """
+    own = getattr(stage, "noise", None)
+    levels = ((own.measurement_std, own.disturbance_std) if own is not None
+              else (p["measurement_std"], p["disturbance_std"]))
+    try:
+        return NoiseConfig(*levels, p["seed"])
+    except ValueError as exc:
+        raise ConfigError(f"plant_node: {exc}") from exc
 
 
 class PlantNode(Node):
@@ -115,10 +132,7 @@ class PlantNode(Node):
         p = declare_checked(self, PARAMETERS)
         self._plant_file = p["plant_file"]
         self._stage = load_stage(self._plant_file)
-        try:
-            self._noise = NoiseConfig(p["measurement_std"], p["disturbance_std"], p["seed"])
-        except ValueError as exc:
-            raise ConfigError(f"plant_node: {exc}") from exc
+        self._noise = plant_noise(self._stage, p)
         self._min_subscribers = p["min_subscribers"]
         self._stall_timeout = p["stall_timeout"]
         self._pipeline = bool(p["pipeline"])

@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plant-file", default=None, metavar="FILE", help="plant file "
                         "(YAML: sample_time, axes, A B C D per operating condition) the "
                         "simulated plant runs instead of the built-in wafer stage")
+    parser.add_argument("--controller", default=None, metavar="FILE", help="discrete "
+                        "state-space controller (.json/.yaml/.npz, n x n at the plan's "
+                        "sample time) instead of Cexp")
     parser.add_argument("--params", default=None, help="ROS 2 params file for the nodes "
                         "(default: config/rig.yaml)")
     parser.add_argument("--bag-name", default=None, help="bag directory name, any plain "
@@ -67,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         run_ = run_experiment(plan, Path(args.output_dir) / name, domain_id=args.domain_id,
                               params_file=args.params, stall_timeout=args.stall_timeout,
                               start_timeout=args.start_timeout, log=sys.stderr,
-                              plant_file=args.plant_file)
+                              plant_file=args.plant_file, controller_file=args.controller)
     except (ExperimentError, ValueError, OSError) as exc:
         print(f"rcrid experiment: {exc}", file=sys.stderr)
         return 2
