@@ -179,3 +179,36 @@ def test_lost_sample_is_an_error_and_nothing_is_published(tmp_path: Path, ros_en
     assert level == 2 and values["state"] == "error"
     assert "/stage/u" in message and "1234" in message, message
     assert "/stage/u" in err and "1234" in err
+
+
+@pytest.mark.parametrize(("n", "ts"), [(1, 1e-3), (3, 1e-4)])
+def test_result_messages_carry_n_by_n_results_and_their_sample_time(n: int, ts: float) -> None:
+    """Results of an n x n set at any Ts survive the result topics bit for bit (no DDS)."""
+    from types import SimpleNamespace
+
+    from rcrid_nodes.result_msgs import messages_to_results, multiarray_to_statespace, results_to_messages
+
+    rng = np.random.default_rng([n, 7])
+    nf, nx = 11, 2 * n + 1
+    arrays: dict[str, np.ndarray] = {}
+    for name in MODEL_TOPICS.values():
+        arrays |= {f"{name}_A": rng.standard_normal((nx, nx)), f"{name}_B": rng.standard_normal((nx, n)),
+                   f"{name}_C": rng.standard_normal((n, nx)), f"{name}_D": rng.standard_normal((n, n))}
+    for key, labels in ARRAY_TOPICS.values():
+        shape = [nf if lab == "frequency" else n for lab in labels]
+        complex_ = key in ("P_nominal", "frf_P")
+        a = rng.standard_normal(shape)
+        arrays[key] = a + 1j * rng.standard_normal(shape) if complex_ else a
+    summary = {"gamma": 0.25, "J_nominal": 1.5, "J_bound": 1.75, "J_wc": 1.6, "sample_time": ts,
+               "n_axes": n}
+    messages = results_to_messages(SimpleNamespace(summary=summary, arrays=arrays))
+    dims = {d.label: d.size for d in messages["/rcrid/bounds/alpha_elem"].layout.dim}
+    assert dims == {"frequency": nf, "output": n, "input": n}
+    *_, dt = multiarray_to_statespace(messages["/rcrid/model/P_hat"])
+    assert dt == ts
+    got_summary, got = messages_to_results(messages)
+    assert got_summary["sample_time"] == ts and got_summary["gamma"] == 0.25
+    assert set(got) == set(arrays)
+    for key, want in arrays.items():
+        assert got[key].shape == want.shape, key
+        np.testing.assert_array_equal(got[key], want, err_msg=key)

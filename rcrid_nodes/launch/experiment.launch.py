@@ -18,7 +18,8 @@ status 1 and names it.
 
 Arguments: ``plan_file``, ``params_file``, ``output_dir``, ``bag_name`` (default
 ``rcrid_<date>_<time>``), ``results_dir`` (default ``results/<bag_name>``), ``config``,
-``live_view``, ``live_view_port``.
+``live_view``, ``live_view_port``, ``plant_file`` and ``controller_file`` (a user's plant
+and controller; empty: the params file's, by default the wafer stage and Cexp).
 """
 
 from datetime import datetime
@@ -80,6 +81,12 @@ def generate_launch_description():
                               description="serve the Foxglove live view on 127.0.0.1"),
         DeclareLaunchArgument("live_view_port", default_value="8765",
                               description="live view port (0 = any free port)"),
+        DeclareLaunchArgument("plant_file", default_value="",
+                              description="plant file the plant node simulates ('' = the "
+                                          "params file's, by default the wafer stage)"),
+        DeclareLaunchArgument("controller_file", default_value="",
+                              description="controller file ('' = the params file's, by "
+                                          "default Cexp)"),
     ]
     env = [  # DDS on 127.0.0.1 only, as for every process rcrid starts
         *(SetEnvironmentVariable(k, v) for k, v in dds_variables().items()),
@@ -91,6 +98,10 @@ def generate_launch_description():
         output_dir = LaunchConfiguration("output_dir").perform(context)
         results = LaunchConfiguration("results_dir").perform(context) or f"results/{bag_name}"
         extra = {n: {"min_subscribers": _min_subscribers(params, n) + 1} for n in LOCKSTEP}
+        for node, name in (("plant_node", "plant_file"), ("controller_node", "controller_file")):
+            value = LaunchConfiguration(name).perform(context)
+            if value:  # else the params file's
+                extra[node][name] = value
         identification = Node(
             package="rcrid_nodes", executable="identification_node", name="identification",
             output="screen",

@@ -7,7 +7,9 @@ recorder subscribe to /stage/y, and plan / controller are latched.  When the pla
 period, which sends SIGINT to the recorder so it finalises the bag.  Any node exiting with
 an error shuts the launch down too.
 
-Arguments: plan_file, params_file, output_dir, bag_name (default rcrid_<date>_<time>).
+Arguments: plan_file, params_file, output_dir, bag_name (default rcrid_<date>_<time>),
+plant_file and controller_file (a user's plant and controller; empty: the params file's,
+by default the built-in wafer stage and Cexp).
 Example: ``ros2 launch rcrid_nodes rig.launch.py plan_file:=/path/short_plan.yaml``.
 """
 
@@ -22,6 +24,7 @@ def generate_launch_description():
     from launch.actions import (
         DeclareLaunchArgument,
         EmitEvent,
+        OpaqueFunction,
         RegisterEventHandler,
         SetEnvironmentVariable,
         TimerAction,
@@ -45,21 +48,20 @@ def generate_launch_description():
         DeclareLaunchArgument("bag_name",
                               default_value=datetime.now().strftime("rcrid_%Y%m%d_%H%M%S"),
                               description="bag directory name"),
+        DeclareLaunchArgument("plant_file", default_value="",
+                              description="plant file the plant node simulates ('' = the "
+                                          "params file's, by default the wafer stage)"),
+        DeclareLaunchArgument("controller_file", default_value="",
+                              description="controller file ('' = the params file's, by "
+                                          "default Cexp)"),
     ]
     env = [  # DDS on 127.0.0.1 only, as for every process rcrid starts
         *(SetEnvironmentVariable(k, v) for k, v in dds_variables().items()),
     ]
-    recorder = Node(package="rcrid_nodes", executable="recorder_node", name="recorder_node",
-                    output="screen",
-                    parameters=[params, {"output_dir": LaunchConfiguration("output_dir"),
-                                         "bag_name": LaunchConfiguration("bag_name")}])
-    controller = Node(package="rcrid_nodes", executable="controller_node",
-                      name="controller_node", output="screen", parameters=[params])
-    excitation = Node(package="rcrid_nodes", executable="excitation_node",
-                      name="excitation_node", output="screen",
-                      parameters=[params, {"plan_file": LaunchConfiguration("plan_file")}])
-    plant = Node(package="sim_plant", executable="plant_node", name="plant_node",
-                 output="screen", parameters=[params])
+    def given(context, name):
+        """``{name: value}`` when the launch argument is set (else the params file's)."""
+        value = LaunchConfiguration(name).perform(context)
+        return [{name: value}] if value else []
 
     def shutdown_on_exit(target, label, grace):
         return RegisterEventHandler(OnProcessExit(
@@ -67,11 +69,26 @@ def generate_launch_description():
             on_exit=[TimerAction(period=grace, actions=[
                 EmitEvent(event=Shutdown(reason=f"{label} exited"))])]))
 
-    return LaunchDescription([
-        *args, *env, recorder, controller, excitation, plant,
-        # plan complete (or a node failed): stop the rest; the recorder finalises on SIGINT
-        shutdown_on_exit(plant, "plant_node", 2.0),
-        shutdown_on_exit(controller, "controller_node", 2.0),
-        shutdown_on_exit(excitation, "excitation_node", 2.0),
-        shutdown_on_exit(recorder, "recorder_node", 0.0),  # nothing is kept without it
-    ])
+    def nodes(context):
+        recorder = Node(package="rcrid_nodes", executable="recorder_node",
+                        name="recorder_node", output="screen",
+                        parameters=[params, {"output_dir": LaunchConfiguration("output_dir"),
+                                             "bag_name": LaunchConfiguration("bag_name")}])
+        controller = Node(package="rcrid_nodes", executable="controller_node",
+                          name="controller_node", output="screen",
+                          parameters=[params, *given(context, "controller_file")])
+        excitation = Node(package="rcrid_nodes", executable="excitation_node",
+                          name="excitation_node", output="screen",
+                          parameters=[params, {"plan_file": LaunchConfiguration("plan_file")}])
+        plant = Node(package="sim_plant", executable="plant_node", name="plant_node",
+                     output="screen", parameters=[params, *given(context, "plant_file")])
+        return [
+            recorder, controller, excitation, plant,
+            # plan complete (or a node failed): stop the rest; the recorder finalises on SIGINT
+            shutdown_on_exit(plant, "plant_node", 2.0),
+            shutdown_on_exit(controller, "controller_node", 2.0),
+            shutdown_on_exit(excitation, "excitation_node", 2.0),
+            shutdown_on_exit(recorder, "recorder_node", 0.0),  # nothing is kept without it
+        ]
+
+    return LaunchDescription([*args, *env, OpaqueFunction(function=nodes)])
