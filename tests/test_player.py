@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from rcrid_nodes.bag import BagWriter, iter_raw_messages
-from rcrid_nodes.cdr import encode_clock, encode_string, encode_xy_stamped
-from rcrid_nodes.lti import TS_NS
+from rcrid_nodes.cdr import DEFAULT_SAMPLE_TIME_NS, JointStateLayout, encode_clock, encode_string
 from rcrid_nodes.qos import RECORDED_TOPICS
+from rcrid_nodes.topics import SAMPLES
 
 VENV_BIN = Path(sys.executable).parent
 
@@ -49,18 +49,21 @@ loop.close(); node.destroy_node(); rclpy.try_shutdown()
 """
 
 
-def write_small_bag(bag_dir: Path, n: int) -> None:
-    """A bag shaped like a rig recording: plan and controller latched, 4 streams + clock."""
+def write_small_bag(bag_dir: Path, n: int, ts_ns: int = DEFAULT_SAMPLE_TIME_NS,
+                    axes: tuple[str, ...] = ("x", "y")) -> None:
+    """A bag shaped like a rig recording: plan and controller latched, 4 JointState streams
+    (``axes``, stamps ``k * ts_ns``) + clock."""
     rng = np.random.default_rng(7)
+    layouts = [JointStateLayout(axes, t.field, ts_ns) for t in SAMPLES]
     with BagWriter(bag_dir, dict(RECORDED_TOPICS)) as w:
         w.write("/experiment/plan", 0, encode_string('{"name": "player-test"}'))
         w.write("/controller/cexp", 0, encode_string('{"name": "C"}'))
-        values = rng.standard_normal((n, 4, 2))
+        values = rng.standard_normal((n, 4, len(axes)))
         for k in range(n):
-            t = k * TS_NS
-            w.write("/clock", t, encode_clock(k))
-            for j, topic in enumerate(("/stage/y", "/stage/u", "/excitation/r1", "/excitation/r2")):
-                w.write(topic, t, encode_xy_stamped(k, *values[k, j]))
+            t = k * ts_ns
+            w.write("/clock", t, encode_clock(k, ts_ns))
+            for j, (topic, layout) in enumerate(zip(SAMPLES, layouts, strict=True)):
+                w.write(topic.name, t, layout.encode(k, values[k, j]))
 
 
 def _run_replay(
@@ -121,10 +124,10 @@ def test_player_as_fast_as_possible_loses_nothing(tmp_path: Path, ros_env: dict[
 
 
 def test_player_real_time_rate(tmp_path: Path, ros_env: dict[str, str]) -> None:
-    # 0.4 s of sim time at rate 1.0 must take at least 0.4 s of wall time
-    n = 1000
+    # 0.4 s of sim time (one axis at 1 kHz) at rate 1.0 must take at least 0.4 s of wall time
+    n, ts_ns = 400, 1_000_000
     bag = tmp_path / "rt"
-    write_small_bag(bag, n)
+    write_small_bag(bag, n, ts_ns, axes=("x",))
     out = tmp_path / "rt.pkl"
     sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(out), str(5 * n + 2), "30", "0"],
                            env=ros_env, stdout=subprocess.PIPE, text=True)
@@ -141,7 +144,7 @@ def test_player_real_time_rate(tmp_path: Path, ros_env: dict[str, str]) -> None:
             sub.kill()
     _done, count, seconds = player.stdout.split()[-3:]
     assert int(count) == 5 * n + 2
-    assert float(seconds) >= (n - 1) * TS_NS * 1e-9 * 0.98
+    assert float(seconds) >= (n - 1) * ts_ns * 1e-9 * 0.98
     with out.open("rb") as fh:
         _check_lossless(list(iter_raw_messages(bag)), pickle.load(fh))
 

@@ -47,9 +47,9 @@ FAST = {"n_starts": 1, "lawson_iterations": 0, "n_bound_frequencies": 50}
 STRAY = r"""
 import json, os, sys, time
 import rclpy
-from geometry_msgs.msg import Vector3Stamped
+from sensor_msgs.msg import JointState
 from std_msgs.msg import String
-from rcrid_nodes.cdr import encode_string, encode_xy_stamped
+from rcrid_nodes.cdr import JointStateLayout, encode_string
 from rcrid_nodes.controller import cexp, controller_to_json
 from rcrid_nodes.plan import load_plan
 from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_CEXP, TOPIC_PLAN, TOPIC_U
@@ -71,9 +71,9 @@ if what in ("latched", "plan"):
     pubs.append((node.create_publisher(String, TOPIC_PLAN, LATCHED_QOS),
                  encode_string(json.dumps(plan))))
 if what == "u":
-    raw = bytearray(encode_xy_stamped(5, 0.0, 0.0))
+    raw = bytearray(JointStateLayout(("x", "y"), "effort").encode(5, (0.0, 0.0)))
     raw[8:12] = (int.from_bytes(raw[8:12], "little") + 1).to_bytes(4, "little")  # nanosec
-    pubs = [(node.create_publisher(Vector3Stamped, TOPIC_U, EXPERIMENT_QOS), bytes(raw))]
+    pubs = [(node.create_publisher(JointState, TOPIC_U, EXPERIMENT_QOS), bytes(raw))]
 # every rig node that reads the topic must have matched this publisher first, else the
 # recorder (matched long before) would report it before the node sees it
 readers = {TOPIC_PLAN: 4, TOPIC_CEXP: 2, TOPIC_U: 2}  # plan: recorder, plant, ctrl, exc
@@ -91,16 +91,16 @@ while time.monotonic() - t0 < 30:
 #: Rig nodes of "another run" (same names, not started by this runner) in the domain.
 OLD_RIG = r"""
 import rclpy
-from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import JointState
 from rcrid_nodes.qos import EXPERIMENT_QOS, TOPIC_R1, TOPIC_R2, TOPIC_U, TOPIC_Y
 rclpy.init()
 ex = SingleThreadedExecutor()
-subs = {"recorder_node": [(PointStamped, TOPIC_Y), (Vector3Stamped, TOPIC_U),
-                          (Vector3Stamped, TOPIC_R1), (PointStamped, TOPIC_R2)],
-        "controller_node": [(PointStamped, TOPIC_Y), (Vector3Stamped, TOPIC_R1),
-                            (PointStamped, TOPIC_R2)],
-        "excitation_node": [(PointStamped, TOPIC_Y)]}
+subs = {"recorder_node": [(JointState, TOPIC_Y), (JointState, TOPIC_U),
+                          (JointState, TOPIC_R1), (JointState, TOPIC_R2)],
+        "controller_node": [(JointState, TOPIC_Y), (JointState, TOPIC_R1),
+                            (JointState, TOPIC_R2)],
+        "excitation_node": [(JointState, TOPIC_Y)]}
 for name, topics in subs.items():
     n = rclpy.create_node(name)
     for t, topic in topics:
