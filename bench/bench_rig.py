@@ -2,7 +2,8 @@
 
 Rows (all measured in this run, same transport, same raw WaitSet loop as the nodes):
 
-- ``pingpong``: two processes, serialized PointStamped ping -> pong -> ping, nothing else on
+- ``pingpong``: two processes, serialized JointState (two axes, the rig's sample message)
+  ping -> pong -> ping, nothing else on
   the graph: the ceiling of a lockstep loop in rclpy on this machine;
 - ``pingpong+recorder``: the same with a recorder process subscribed to both topics;
 - ``rig``: plant, controller, excitation and recorder as separate processes, free running,
@@ -34,12 +35,14 @@ sys.path[:] = [p for p in sys.path if p not in ("", ".", _ROOT)]
 if "rcrid_nodes" in sys.modules and getattr(sys.modules["rcrid_nodes"], "__file__", None) is None:
     del sys.modules["rcrid_nodes"]
 
-from rcrid_nodes.lti import FS  # noqa: E402
 
 ROUND_TRIPS = 6000
 TARGET_RTF = 1.3
 #: Issue 12 item 5: recorder and a live identification node listening.
 TARGET_RTF_LISTENING = 1.5
+
+#: The rig's sample message of the benchmark: JointState of the two default axes.
+PING_AXES = ("x", "y")
 
 BENCH_PLAN = {
     "name": "bench",
@@ -52,16 +55,18 @@ BENCH_PLAN = {
         "seed": 1,
     }],
 }
+#: Samples per second of :data:`BENCH_PLAN` (the real-time factor's reference).
+_FS = 1.0 / BENCH_PLAN["sample_time"]
 
 
 def _role(role: str, n: int, out: str = "") -> None:
     """One process of the ping-pong (run as ``python -m bench.bench_rig ROLE N [DIR]``)."""
     import rclpy
-    from geometry_msgs.msg import PointStamped
     from rclpy.duration import Duration
     from rclpy.node import Node
+    from sensor_msgs.msg import JointState
 
-    from rcrid_nodes.cdr import decode_xy_stamped, encode_xy_stamped
+    from rcrid_nodes.cdr import JointStateLayout
     from rcrid_nodes.qos import EXPERIMENT_QOS
     from rcrid_nodes.rawio import RawLoop
 
@@ -72,8 +77,8 @@ def _role(role: str, n: int, out: str = "") -> None:
     if role == "rec":
         from rcrid_nodes.bag import BagWriter
 
-        writer = BagWriter(Path(out), {"/bench/ping": "geometry_msgs/msg/PointStamped",
-                                       "/bench/pong": "geometry_msgs/msg/PointStamped"})
+        writer = BagWriter(Path(out), {"/bench/ping": "sensor_msgs/msg/JointState",
+                                       "/bench/pong": "sensor_msgs/msg/JointState"})
 
         def record(topic: str):  # noqa: ANN202
             def on_msg(raw: bytes) -> None:
@@ -82,22 +87,24 @@ def _role(role: str, n: int, out: str = "") -> None:
             return on_msg
 
         for topic in ("/bench/ping", "/bench/pong"):
-            loop.subscribe(PointStamped, topic, EXPERIMENT_QOS, record(topic))
+            loop.subscribe(JointState, topic, EXPERIMENT_QOS, record(topic))
         while state["count"] < 2 * n:
             loop.spin_once(0.1)
         writer.close()
         return
     mine, other = ("/bench/ping", "/bench/pong") if role == "ping" else ("/bench/pong",
                                                                         "/bench/ping")
-    pub = node.create_publisher(PointStamped, mine, EXPERIMENT_QOS)
+    pub = node.create_publisher(JointState, mine, EXPERIMENT_QOS)
+    layout = JointStateLayout(PING_AXES, "position")
+    zeros = (0.0,) * len(PING_AXES)
 
     def on_other(raw: bytes) -> None:
-        k = decode_xy_stamped(raw)[0]
+        k = layout.decode(raw)[0]
         state["k"] = k
         if role == "pong":
-            pub.publish(encode_xy_stamped(k, 0.0, 0.0))
+            pub.publish(layout.encode(k, zeros))
 
-    sub = loop.subscribe(PointStamped, other, EXPERIMENT_QOS, on_other)
+    sub = loop.subscribe(JointState, other, EXPERIMENT_QOS, on_other)
     want = int(os.environ.get("BENCH_SUBSCRIBERS", "1"))
     while pub.get_subscription_count() < want or sub.get_publisher_count() < 1:
         loop.spin_once(0.02)
@@ -109,7 +116,7 @@ def _role(role: str, n: int, out: str = "") -> None:
     time.sleep(0.5)  # let the peer finish its own matching
     t0 = time.perf_counter()
     for k in range(n):
-        pub.publish(encode_xy_stamped(k, 0.0, 0.0))
+        pub.publish(layout.encode(k, zeros))
         while state["k"] < k:
             loop.spin_once(1.0)
     dt = time.perf_counter() - t0
@@ -142,13 +149,14 @@ def pingpong(with_recorder: bool, domain_id: int) -> float:
 
 
 def bagwriter_rate(n: int = 100_000) -> float:
-    """Messages per second of BagWriter.write with pre-serialized 52-byte messages."""
+    """Messages per second of BagWriter.write with pre-serialized 2-axis JointState messages."""
     from rcrid_nodes.bag import BagWriter
-    from rcrid_nodes.cdr import encode_xy_stamped
+    from rcrid_nodes.cdr import JointStateLayout
 
-    msgs = [encode_xy_stamped(k, 1.0, 2.0) for k in range(n)]
+    layout = JointStateLayout(PING_AXES, "position")
+    msgs = [layout.encode(k, (1.0, 2.0)) for k in range(n)]
     with tempfile.TemporaryDirectory() as tmp:
-        w = BagWriter(Path(tmp) / "b", {"/stage/y": "geometry_msgs/msg/PointStamped"})
+        w = BagWriter(Path(tmp) / "b", {"/stage/y": "sensor_msgs/msg/JointState"})
         t0 = time.perf_counter()
         for k, m in enumerate(msgs):
             w.write("/stage/y", k * 400_000, m)
@@ -234,13 +242,13 @@ def main() -> None:
     writer = bagwriter_rate()
     cores = os.cpu_count() or 1
     rows = [
-        ("pingpong (2 processes, raw + WaitSet)", f"{bare:8.0f} /s", f"RTF ceiling {bare / FS:.2f}"),
-        ("pingpong + recorder process", f"{with_rec:8.0f} /s", f"RTF ceiling {with_rec / FS:.2f}"),
-        (f"rig, 4 processes, {n} samples, no pipeline", f"{rtf_serial * FS:8.0f} /s",
+        ("pingpong (2 processes, raw + WaitSet)", f"{bare:8.0f} /s", f"RTF ceiling {bare / _FS:.2f}"),
+        ("pingpong + recorder process", f"{with_rec:8.0f} /s", f"RTF ceiling {with_rec / _FS:.2f}"),
+        (f"rig, 4 processes, {n} samples, no pipeline", f"{rtf_serial * _FS:8.0f} /s",
          f"RTF {rtf_serial:.2f}"),
-        (f"rig, 4 processes, {n} samples, pipeline 2", f"{rtf * FS:8.0f} /s",
+        (f"rig, 4 processes, {n} samples, pipeline 2", f"{rtf * _FS:8.0f} /s",
          f"RTF {rtf:.2f} ({rtf / rtf_serial:.2f} x no pipeline)"),
-        ("rig + live identification, pipeline 2", f"{rtf_ident * FS:8.0f} /s",
+        ("rig + live identification, pipeline 2", f"{rtf_ident * _FS:8.0f} /s",
          f"RTF {rtf_ident:.2f}; target >= {TARGET_RTF_LISTENING}: "
          f"{'met' if rtf_ident >= TARGET_RTF_LISTENING else 'NOT met'}"),
         ("recorder in rig (7 topics)", f"{rec_rate:8.0f} msg/s", ""),
@@ -253,7 +261,7 @@ def main() -> None:
         shares = ", ".join(f"{k.removesuffix('_node')} {100 * v:.0f} %" for k, v in cpu.items())
         print(f"CPU during the rig run: {shares}; all processes on the machine "
               f"{load:.2f} of {cores} cores busy")
-    print(f"rig / bare ping-pong: {rtf * FS / bare:.2f}; target RTF >= {TARGET_RTF}: "
+    print(f"rig / bare ping-pong: {rtf * _FS / bare:.2f}; target RTF >= {TARGET_RTF}: "
           f"{'met' if rtf >= TARGET_RTF else 'NOT met'}")
     if rtf < TARGET_RTF:
         saturated = load > 0.9 * cores
@@ -264,8 +272,8 @@ def main() -> None:
             "latency, not CPU: each sample is one plant -> controller -> plant round trip "
             "through DDS plus the wake-ups of excitation and recorder (10 deliveries per "
             "sample against 2 in the ping-pong)"))
-        if bare / FS < TARGET_RTF:
-            print(f"the bare ping-pong itself ({bare / FS:.2f}) is below the target on this "
+        if bare / _FS < TARGET_RTF:
+            print(f"the bare ping-pong itself ({bare / _FS:.2f}) is below the target on this "
                   "machine now: the rig cannot beat its ceiling")
 
 
