@@ -347,3 +347,84 @@ def test_publishers_wait_for_every_listener_the_graph_shows(ros_domain: int, mon
         assert peers.count("/rcrid_test/t", pub.get_subscription_count()) == 1
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+#: One axis at 1 kHz (examples/plants/siso_1khz.yaml): identification on the nominal
+#: condition, validation on 'shifted' (a condition switch of the user's plant mid-run).
+SISO_PLAN = {
+    "name": "siso_1khz", "sample_time": 0.001, "axes": ["x"], "period_samples": 500,
+    "experiments": [
+        {"name": f"{purpose[:3]}_{cond}_r1x", "purpose": purpose, "condition": cond,
+         "excite": ["r1_x"], "signs": [1], "grid": {"type": "all", "f_min": 2.0, "f_max": 400.0},
+         "amplitude": {"type": "flat", "rms": 0.5}, "periods": 2, "transient_periods": 1,
+         "seed": seed}
+        for purpose, cond, seed in (("identification", "nominal", 1), ("validation", "shifted", 2))
+    ],
+}
+PLANTS = Path(__file__).resolve().parents[1] / "examples" / "plants"
+
+
+def test_user_plant_file_in_the_rig_equals_offline(tmp_path: Path, ros_domain: int) -> None:
+    """A user plant file (SISO, 1 kHz) through the real rig gives the offline samples."""
+    from rcrid_nodes.controller import cexp, save_controller
+    from sim_plant.plant_file import load_plant_file
+
+    plant_file = PLANTS / "siso_1khz.yaml"
+    stage = load_plant_file(plant_file)
+    plan_path = tmp_path / "siso_plan.yaml"
+    plan_path.write_text(yaml.safe_dump(SISO_PLAN))
+    controller = tmp_path / "c_siso.json"
+    save_controller(cexp(2.0, 20.0, n_axes=1, sample_time=1e-3), controller, name="siso Cexp")
+    params = yaml.safe_load(RIG_PARAMS.read_text())
+    params["controller_node"]["ros__parameters"]["nominal_mass"] = 2.0  # the plant's 2 kg
+    params_file = tmp_path / "rig.yaml"
+    params_file.write_text(yaml.safe_dump(params))
+    run = run_experiment(plan_path, tmp_path / "bags" / "siso", domain_id=ros_domain,
+                         params_file=params_file, stall_timeout=10.0, plant_file=plant_file,
+                         controller_file=controller)
+    assert run.ok, run.error
+    assert run.sample_time == 1e-3 and run.rtf > 0
+    rec = read_bag(run.bag_dir)
+    plan = load_plan(plan_path)
+    assert rec.plan.to_json() == plan.to_json() and rec.plan.axes == ("x",)
+    n = plan.total_samples
+    r = plan_signal(plan)
+    assert r.shape == (n, 2)
+    np.testing.assert_array_equal(rec.r2, r[:, :1])
+    np.testing.assert_array_equal(rec.r1, r[:, 1:])
+    seed = yaml.safe_load(RIG_PARAMS.read_text())["plant_node"]["ros__parameters"]["seed"]
+    noise = NoiseConfig(stage.noise.measurement_std, stage.noise.disturbance_std, seed)
+    truth = simulate_closed_loop(rec.controller, r, plan.conditions, noise, stage=stage)
+    for name in ("y", "u"):
+        got, want = getattr(rec, name), truth[name]
+        assert got.shape == want.shape == (n, 1), name
+        scale = float(np.max(np.abs(want)))
+        assert scale > 0, f"{name} is identically zero: the test would be vacuous"
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * scale, err_msg=name)
+    # the stamps are k * 1 ms on every sample topic
+    msgs = _mcap_messages(run.bag_dir)
+    for topic in ("/stage/y", "/stage/u", "/excitation/r1", "/excitation/r2"):
+        ns = np.array([sec * 1_000_000_000 + nsec for sec, nsec in
+                       (struct.unpack_from("<iI", d, 4) for d in msgs[topic])])
+        np.testing.assert_array_equal(ns, np.arange(n) * 1_000_000, err_msg=topic)
+
+
+def test_plant_that_does_not_fit_the_plan_is_refused() -> None:
+    """The plant's Ts and axes must be the plan's: named errors with both values."""
+    from sim_plant.model import WAFER_STAGE
+    from sim_plant.plant_file import load_plant_file
+    from sim_plant.plant_node import PlantMismatchError, check_stage_fits
+
+    siso = load_plant_file(PLANTS / "siso_1khz.yaml")
+    short = load_plan(SHORT_PLAN)  # 2.5 kHz, axes x, y
+    with pytest.raises(PlantMismatchError, match=r"'siso_1khz.yaml' has 0\.001 s .* the plan "
+                       r"'short' has 0\.0004 s"):
+        check_stage_fits(siso, short, "plant_file 'siso_1khz.yaml'")
+    d = dict(SISO_PLAN, axes=["a"],
+             experiments=[dict(e, excite=["r1_a"]) for e in SISO_PLAN["experiments"]])
+    from rcrid_nodes.plan import plan_from_dict
+
+    with pytest.raises(PlantMismatchError, match=r"axes \['x'\] but the plan 'siso_1khz' has \['a'\]"):
+        check_stage_fits(siso, plan_from_dict(d), "plant_file 'siso_1khz.yaml'")
+    check_stage_fits(siso, plan_from_dict(SISO_PLAN), "plant_file")  # fits
+    check_stage_fits(WAFER_STAGE, short, "the built-in wafer stage")

@@ -14,7 +14,9 @@ plant_node:
     start_timeout: 60.0         # [s] max wait for plan and subscribers
 controller_node:
   ros__parameters:
-    controller_file: ""         # empty: Cexp (rcrid_nodes.controller.cexp())
+    controller_file: ""         # empty: Cexp (rcrid_nodes.controller.cexp()) for the plan
+    nominal_mass: 20.0          # [kg] per axis: the rigid-body model the controller must
+                                # stabilise and Cexp is designed on (0: no check)
     min_subscribers: 2          # plant, recorder on /stage/u
     stall_timeout: 10.0
 excitation_node:

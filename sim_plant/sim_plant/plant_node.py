@@ -24,6 +24,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from rcrid_nodes.cdr import encode_clock
+from rcrid_nodes.errors import SampleTimeMismatchError
+from rcrid_nodes.lti import check_same_sample_time
 from rcrid_nodes.plan import Plan
 from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_CLOCK, TOPIC_PLAN, TOPIC_U, TOPIC_Y
 from rcrid_nodes.rawio import (
@@ -86,19 +88,20 @@ def load_stage(path: str) -> Stage:
 def check_stage_fits(stage: Stage, plan: Plan, where: str) -> None:
     """The plant's sample time and axes must be the plan's (docs/any_stage.md).
 
-    Sample times agree when their relative difference is at most 1e-9; the axes must
-    be the same names in the same order.
+    Sample times agree when their relative difference is at most 1e-9
+    (:func:`rcrid_nodes.lti.check_same_sample_time`); the axes must be the same names in
+    the same order.
 
     Raises
     ------
     PlantMismatchError
         Naming both sample times, or both axis lists, and ``where`` the plant came from.
     """
-    ts = float(stage.sample_time)
-    if abs(ts - plan.sample_time) > 1e-9 * plan.sample_time:
-        raise PlantMismatchError(
-            f"plant_node: {where} has sample time {ts!r} s but the plan {plan.name!r} has "
-            f"{plan.sample_time!r} s: simulate the plan at the plant's rate")
+    try:
+        check_same_sample_time(stage.sample_time, where, plan.sample_time,
+                               f"the plan {plan.name!r}")
+    except SampleTimeMismatchError as exc:
+        raise PlantMismatchError(f"plant_node: {exc}") from None
     if tuple(stage.axes) != tuple(plan.axes):
         raise PlantMismatchError(f"plant_node: {where} has axes {list(stage.axes)} but the "
                                  f"plan {plan.name!r} has {list(plan.axes)}")

@@ -57,33 +57,13 @@ from rcrid_nodes.rig_messages import SampleCodecs
 PARAMETERS = (
     ParamSpec("controller_file", "", "discrete state-space controller (.json/.yaml/.npz); "
               "empty: Cexp from controller.cexp()"),
+    ParamSpec("nominal_mass", 20.0, "moving mass per axis of the nominal rigid-body model "
+              "(ZOH of 1/(m s^2), one sample delay) the controller must stabilise, and Cexp "
+              "is designed on [kg]; 0: no check", 0.0, 1e6),
     ParamSpec("min_subscribers", 2, "matched /stage/u subscriptions (plant, recorder) before "
               "the first u is sent", 0, 64),
     ParamSpec("stall_timeout", 10.0, "max wait for y[k] / r[k] once running [s]", 0.1, 3600.0),
 )
-
-
-class ControllerPlanMismatchError(ConfigError):
-    """The controller does not fit the plan: another number of axes or sample time."""
-
-
-def check_fits_plan(sys_c: object, plan: object, what: str) -> None:
-    """The controller must be ``n x n`` at the plan's ``Ts`` (relative 1e-9).
-
-    Raises
-    ------
-    ControllerPlanMismatchError
-        Naming ``what``, both sizes or both sample times.
-    """
-    n = len(plan.axes)
-    if (sys_c.ninputs, sys_c.noutputs) != (n, n):
-        raise ControllerPlanMismatchError(
-            f"controller_node: {what} is {sys_c.noutputs}x{sys_c.ninputs} but the plan "
-            f"{plan.name!r} has {n} axes {list(plan.axes)}: it must be {n}x{n}")
-    if abs(float(sys_c.dt) - plan.sample_time) > 1e-9 * plan.sample_time:
-        raise ControllerPlanMismatchError(
-            f"controller_node: {what} has dt = {float(sys_c.dt)!r} s but the plan "
-            f"{plan.name!r} has sample time {plan.sample_time!r} s")
 
 
 class ControllerNode(Node):
@@ -93,12 +73,14 @@ class ControllerNode(Node):
         super().__init__("controller_node")
         p = declare_checked(self, PARAMETERS)
         self._path = p["controller_file"]
+        self._mass = p["nominal_mass"]
         self._file_controller = None
         if self._path:  # checked on its own now; against the plan once that arrived
             try:
                 self._file_controller = load_controller(self._path)
                 validate_controller(self._file_controller)
-                check_stabilizes_nominal(self._file_controller)
+                if self._mass:
+                    check_stabilizes_nominal(self._file_controller, self._mass)
             except (ValueError, OSError) as exc:
                 raise ConfigError(f"controller_node: parameter 'controller_file' = "
                                   f"{self._path!r}: {exc}") from exc
@@ -139,8 +121,8 @@ class ControllerNode(Node):
         Raises
         ------
         ConfigError
-            Naming the file when the controller does not fit the plan (size, ``dt``) or
-            does not stabilise the nominal plant.
+            Naming the file and both values when the controller does not fit the plan
+            (``n x n``, ``dt``).
         """
         first = self._plan.text is None
         text = self._plan.accept(raw)
@@ -149,9 +131,14 @@ class ControllerNode(Node):
         plan = plan_from_latched("controller_node", text)
         if self._file_controller is not None:
             sys_c = self._file_controller
-            check_fits_plan(sys_c, plan, f"parameter 'controller_file' = {self._path!r}")
+            try:
+                validate_controller(sys_c, n_axes=plan.n_axes, sample_time=plan.sample_time)
+            except ValueError as exc:
+                raise ConfigError(f"controller_node: parameter 'controller_file' = "
+                                  f"{self._path!r} does not fit the plan {plan.name!r} "
+                                  f"(axes {list(plan.axes)}): {exc}") from exc
         else:
-            sys_c = cexp(n_axes=plan.n_axes, sample_time=plan.sample_time)
+            sys_c = cexp(self._mass or 20.0, n_axes=plan.n_axes, sample_time=plan.sample_time)
         self._controller = DiscreteController(sys_c)
         self._codecs, self._total = SampleCodecs(plan), plan.total_samples
         cexp_text = controller_to_json(sys_c, name=self._path or "Cexp")
