@@ -169,3 +169,75 @@ def test_live_view_binds_loopback_and_falls_back_from_a_taken_port() -> None:
             second.close()
     finally:
         first.close()
+
+
+class _Captured(LiveView):
+    """A LiveView without a server: what it would send, as ``(channel, message, t)``."""
+
+    def __init__(self) -> None:  # no server: nothing to bind
+        self.sent: list[tuple[str, dict, float | None]] = []
+
+    def log(self, channel: str, message, t: float | None = None) -> None:
+        self.sent.append((channel, dict(message), t))
+
+
+def test_live_feeder_streams_every_axis_at_the_plans_sample_time() -> None:
+    """3 axes at 10 kHz: n values per sample at t = k Ts, the n x n FRF of each group."""
+    from rcrid_nodes.cdr import encode_string
+    from rcrid_nodes.collector import SampleCollector
+    from rcrid_nodes.controller import cexp, controller_to_json
+    from rcrid_nodes.live_view import LiveFeeder
+    from rcrid_nodes.plan import plan_from_dict, plan_signal
+    from rcrid_nodes.record import ExperimentRecord
+    from rcrid_nodes.rig_messages import SampleCodecs
+    from sim_plant.model import NoiseConfig, simulate_closed_loop
+    from sim_plant.plant_file import load_plant_file
+
+    axes = ["x", "y", "z"]
+    plan = plan_from_dict({
+        "name": "three", "sample_time": 1e-4, "axes": axes, "period_samples": 400,
+        "experiments": [
+            {"name": f"id_r1_{a}", "purpose": "identification", "condition": "nominal",
+             "excite": [f"r1_{a}"], "signs": [1], "grid": {"type": "all", "f_min": 25.0,
+                                                         "f_max": 2000.0},
+             "amplitude": {"type": "flat", "rms": 1.0}, "periods": 2, "transient_periods": 1,
+             "seed": 1} for a in axes]})
+    stage = load_plant_file(Path(__file__).resolve().parents[1] / "examples" / "plants"
+                            / "three_axis_10khz.yaml")
+    controller = cexp(10.0, 100.0, n_axes=3, sample_time=1e-4)
+    r = plan_signal(plan)
+    sim = simulate_closed_loop(controller, r, plan.conditions, NoiseConfig(), stage=stage)
+    record = ExperimentRecord(plan=plan, controller=controller, k=np.arange(r.shape[0]),
+                              y=sim["y"], u=sim["u"], r1=r[:, 3:], r2=r[:, :3], source="test")
+    codecs = SampleCodecs(plan)
+    collector = SampleCollector("test")
+    collector.add("/experiment/plan", encode_string(plan.to_json()))
+    collector.add("/controller/cexp", encode_string(controller_to_json(controller)))
+    view = _Captured()
+    feeder = LiveFeeder(view, decimation=7)
+    n = plan.total_samples
+    for k0 in range(0, n, 1000):  # samples arrive in batches between updates
+        for topic, layout in codecs.by_topic.items():
+            field = {"/stage/y": "y", "/stage/u": "u", "/excitation/r1": "r1",
+                     "/excitation/r2": "r2"}[topic]
+            for k in range(k0, min(k0 + 1000, n)):
+                collector.add(topic, layout.encode(k, getattr(record, field)[k]))
+        feeder.update(collector, "collecting")
+    for channel, field in (("/live/stage/y", "y"), ("/live/excitation/r1", "r1")):
+        got = [(m, t) for c, m, t in view.sent if c == channel]
+        ks = [m["k"] for m, _ in got]
+        assert ks == list(range(0, n, 7)), channel
+        assert np.array_equal([m["values"] for m, _ in got], getattr(record, field)[ks])
+        assert all(m["t"] == t == k * 1e-4 for (m, t), k in zip(got, ks, strict=True))
+    (frf_msg,) = [m for c, m, _ in view.sent if c == "/live/frf"]
+    assert frf_msg["axes"] == axes
+    frf = closed_loop_frf(record, experiments=tuple(f"id_r1_{a}" for a in axes))
+    assert np.array_equal(frf_msg["f_hz"], frf.f)
+    assert {k for k in frf_msg if k.endswith("_db")} == {f"P{i}{j}_db" for i in (1, 2, 3)
+                                                        for j in (1, 2, 3)}
+    for i in range(3):
+        for j in range(3):
+            np.testing.assert_allclose(frf_msg[f"P{i + 1}{j + 1}_db"],
+                                       20 * np.log10(np.abs(frf.plant[:, i, j])), rtol=1e-12)
+    # every FRF key the messages use is in the channel's schema
+    assert set(frf_msg) <= set(CHANNELS["/live/frf"]["properties"])
