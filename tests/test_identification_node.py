@@ -212,3 +212,17 @@ def test_result_messages_carry_n_by_n_results_and_their_sample_time(n: int, ts: 
     for key, want in arrays.items():
         assert got[key].shape == want.shape, key
         np.testing.assert_array_equal(got[key], want, err_msg=key)
+
+
+def test_identification_node_does_not_import_the_cli(tmp_path: Path) -> None:
+    """Structure (issue 11): the node reads its pipeline config through the library."""
+    config = tmp_path / "pipeline.yaml"
+    config.write_text("n_starts: 1\n")
+    code = ("import sys\n"
+            "from rcrid_nodes.nodes import identification_node as m\n"
+            f"cfg = m._load_config({str(config)!r})\n"
+            "assert cfg.n_starts == 1, cfg\n"
+            "cli = sorted(k for k in sys.modules if k.startswith('rcrid_nodes.cli'))\n"
+            "assert not cli, cli\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr

@@ -27,6 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``demo`` arguments to ``parser``."""
     parser.add_argument("--plan", default=None, metavar="FILE",
                         help="experiment plan (default: the packaged default_plan.yaml)")
+    parser.add_argument("--plant-file", default=None, metavar="FILE",
+                        help="plant file the simulated plant runs (default: the wafer stage)")
+    parser.add_argument("--controller", default=None, metavar="FILE",
+                        help="controller file (n x n at the plan's sample time; default: Cexp)")
     parser.add_argument("--name", default=None, help="run name (default: demo-<date>-<time>)")
     parser.add_argument("--bags", default="bags", metavar="DIR", help="where the bag goes")
     parser.add_argument("--results", default="results", metavar="DIR",
@@ -99,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
         # 2. the experiment (runner prints progress: samples, real-time factor)
         try:
             run_result = run_experiment(plan, bag_dir, domain_id=domain, extra_subscribers=1,
-                                        log=sys.stderr)
+                                        log=sys.stderr, plant_file=args.plant_file,
+                                        controller_file=args.controller)
         except ExperimentError as exc:
             print(f"rcrid demo: experiment could not start: {exc}", file=sys.stderr)
             return 1
