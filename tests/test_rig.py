@@ -428,3 +428,22 @@ def test_plant_that_does_not_fit_the_plan_is_refused() -> None:
         check_stage_fits(siso, plan_from_dict(d), "plant_file 'siso_1khz.yaml'")
     check_stage_fits(siso, plan_from_dict(SISO_PLAN), "plant_file")  # fits
     check_stage_fits(WAFER_STAGE, short, "the built-in wafer stage")
+
+
+def test_runner_names_a_plant_file_at_another_sample_time(tmp_path: Path, ros_domain: int) -> None:
+    """A 1 kHz plant file with the 2.5 kHz short plan: the plant node refuses it, named."""
+    run = run_experiment(SHORT_PLAN, tmp_path / "bags" / "mismatch", domain_id=ros_domain,
+                         stall_timeout=5.0, plant_file=PLANTS / "siso_1khz.yaml")
+    assert not run.ok
+    assert "plant_node exited with status 2" in run.error, run.error
+    assert "has 0.001 s (1000 Hz), the plan 'short' has 0.0004 s (2500 Hz)" in run.error, run.error
+
+
+def test_rcrid_experiment_refuses_a_missing_plant_file(tmp_path: Path) -> None:
+    rcrid = Path(sys.executable).with_name("rcrid")
+    res = subprocess.run([str(rcrid), "experiment", "--plant-file", str(tmp_path / "nope.yaml"),
+                          "--output-dir", str(tmp_path), "--bag-name", "b"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert f"plant file not found: {tmp_path / 'nope.yaml'}" in res.stderr
+    assert not (tmp_path / "b").exists()
