@@ -7,7 +7,7 @@ of each sample topic runs 0, 1, ..., N-1 with nothing missing, duplicated or bey
 plan. The samples are the rig's ``sensor_msgs/JointState`` messages with the plan's axes
 and ``Ts`` (:class:`rcrid_nodes.rig_messages.SampleCodecs`); messages that come before the
 plan are kept and decoded once it is there. Once every sample of the plan and the
-controller have arrived it builds the same :class:`~rcrid_nodes.bag.ExperimentRecord` that
+controller have arrived it builds the same :class:`~rcrid_nodes.record.ExperimentRecord` that
 :func:`rcrid_nodes.bag.read_bag` returns for the bag of the run, so the live and the
 offline results come from identical inputs.
 """
@@ -238,7 +238,7 @@ class SampleCollector:
         return Progress(n, self.plan.total_samples, "", -1, 0, False)
 
     def record(self) -> Any:
-        """The :class:`~rcrid_nodes.bag.ExperimentRecord` of the complete run.
+        """The :class:`~rcrid_nodes.record.ExperimentRecord` of the complete run.
 
         Raises
         ------
@@ -246,7 +246,7 @@ class SampleCollector:
             If the run is not complete (names what is missing).
 
         """
-        from rcrid_nodes.bag import ExperimentRecord
+        from rcrid_nodes.record import ExperimentRecord
 
         if not self.complete:
             missing = "the plan" if self.plan is None else (

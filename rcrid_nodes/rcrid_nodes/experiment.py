@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+from rcrid_nodes.errors import ParameterError
 from rcrid_nodes.ros_env import ros_environment
 from rcrid_nodes.runner_link import (  # noqa: F401 - NODE_MODULES, RUN_ID_ENV re-exported
     DONE_MARK,
@@ -65,8 +66,12 @@ RESERVED_BAG_NAMES = frozenset({"logs"})
 #: (with its nodes: Ctrl-Z stops the whole process group) was stopped: not a stall.
 SUSPEND_GAP = 1.0
 
-class ExperimentError(RuntimeError):
-    """The experiment could not be run; the message names the node and the cause."""
+class ExperimentError(ParameterError):
+    """The experiment could not be run (a file, a name or a setting of the run is invalid).
+
+    The message names the file or setting and the cause. A run that starts but fails is
+    not an exception: :class:`ExperimentRun` ``ok`` is False and ``error`` names the node.
+    """
 
 
 def config_path(name: str) -> Path:

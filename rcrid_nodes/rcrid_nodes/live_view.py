@@ -235,7 +235,7 @@ class LiveFeeder:
             plan = collector.plan
             record = SimpleNamespace(
                 plan=plan, controller=collector.controller, source=collector.source,
-                sample_time=plan.sample_time, n_axes=len(plan.axes),
+                sample_time=plan.sample_time, n_axes=plan.n_axes,
                 **{f: collector.values(t) for t, f in SAMPLE_FIELDS.items()})
             try:
                 frf = closed_loop_frf(record, experiments=names)

@@ -3,7 +3,7 @@
 Subscribes (serialized, ``raw=True``) to the plan, the controller and the four sample
 topics, collects the run with :class:`~rcrid_nodes.collector.SampleCollector` (every index
 checked), and once the plan is complete runs :func:`rcrid_nodes.pipeline.identify` on the
-resulting :class:`~rcrid_nodes.bag.ExperimentRecord` in a worker thread while the node keeps
+resulting :class:`~rcrid_nodes.record.ExperimentRecord` in a worker thread while the node keeps
 spinning. Results go to latched topics (:mod:`rcrid_nodes.result_msgs`, documented in
 ``docs/results_format.md``) and to ``results_dir`` through ``Results.save``; the status is a
 ``diagnostic_msgs/DiagnosticArray`` on ``/rcrid/status``.
