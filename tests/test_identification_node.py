@@ -226,3 +226,32 @@ def test_identification_node_does_not_import_the_cli(tmp_path: Path) -> None:
             "assert not cli, cli\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
+
+
+def test_a_replayed_bag_of_the_old_message_types_is_named(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    """A bag of PointStamped / Vector3Stamped replayed to the node: named error, not silence.
+
+    DDS never matches a JointState subscription with a PointStamped publisher; the node
+    sees the other type in the ROS graph and fails, naming it.
+    """
+    plan_path = tmp_path / "plan.yaml"
+    plan_path.write_text(yaml.safe_dump(MINI_PLAN))
+    bag = tmp_path / "legacy"
+    write_record(bag, simulated_record(load_plan(plan_path)), legacy=True)
+    node = subprocess.Popen(
+        [str(VENV_BIN / "identification_node"), "--ros-args", "-p", f"results_dir:={tmp_path / 'live'}",
+         "-p", "exit_when_done:=true", "-p", "status_period:=0.2"],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    player = subprocess.Popen(
+        [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}",
+         "-p", "wait_timeout:=60.0"],
+        env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _out, err = node.communicate(timeout=60)
+    finally:
+        for p in (node, player):
+            if p.poll() is None:
+                p.kill()
+    assert node.returncode == 1, err
+    assert "is published as geometry_msgs/msg/" in err and "sensor_msgs/msg/JointState" in err, err
+    assert "rcrid analyze" in err

@@ -144,6 +144,8 @@ class IdentificationNode(Node):
                 self.live_view("update", self.collector, self.state)
                 self.next_live = now + LIVE_PERIOD
             if now >= next_status:
+                if self.state in ("waiting", "collecting"):
+                    self.check_publisher_types()
                 self.publish_status()
                 next_status = now + self.params["status_period"]
             if self.params["exit_when_done"] and self.state in ("done", "error"):
@@ -227,6 +229,21 @@ class IdentificationNode(Node):
         self.state, self.detail = "error", message
         self.get_logger().error(message)
         self.publish_status()
+
+    def check_publisher_types(self) -> None:
+        """Fail, naming it, when a sample topic is published with another message type.
+
+        DDS never matches publishers and subscriptions of different types, so a player
+        replaying a bag recorded before JointState (PointStamped / Vector3Stamped) would
+        leave this node waiting without a word; such a bag is analysed offline instead.
+        """
+        for topic, msg_type in INPUT_TOPICS.items():
+            others = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)}
+                            - {msg_type})
+            if others:
+                self.fail(f"{topic} is published as {others[0]}, this node takes {msg_type} "
+                          "(a bag recorded before JointState? analyse it with `rcrid analyze`)")
+                return
 
     def publish_status(self) -> None:
         """Publish the current state on ``/rcrid/status``."""
