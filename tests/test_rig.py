@@ -349,64 +349,99 @@ def test_publishers_wait_for_every_listener_the_graph_shows(ros_domain: int, mon
         rclpy.try_shutdown(context=ctx)
 
 
-#: One axis at 1 kHz (examples/plants/siso_1khz.yaml): identification on the nominal
-#: condition, validation on 'shifted' (a condition switch of the user's plant mid-run).
-SISO_PLAN = {
-    "name": "siso_1khz", "sample_time": 0.001, "axes": ["x"], "period_samples": 500,
-    "experiments": [
-        {"name": f"{purpose[:3]}_{cond}_r1x", "purpose": purpose, "condition": cond,
-         "excite": ["r1_x"], "signs": [1], "grid": {"type": "all", "f_min": 2.0, "f_max": 400.0},
-         "amplitude": {"type": "flat", "rms": 0.5}, "periods": 2, "transient_periods": 1,
-         "seed": seed}
-        for purpose, cond, seed in (("identification", "nominal", 1), ("validation", "shifted", 2))
-    ],
-}
+def _plan(name: str, ts: float, axes: list[str], period: int, f_max: float,
+          conditions: tuple[str, str]) -> dict:
+    """Identification on ``conditions[0]``, validation on ``conditions[1]`` (a switch of the
+    user's plant mid-run), one experiment per force channel, 2 + 1 transient periods."""
+    return {
+        "name": name, "sample_time": ts, "axes": axes, "period_samples": period,
+        "experiments": [
+            {"name": f"{purpose[:3]}_{cond}_r1{a}", "purpose": purpose, "condition": cond,
+             "excite": [f"r1_{a}"], "signs": [1],
+             "grid": {"type": "all", "f_min": 1.0 / (period * ts), "f_max": f_max},
+             "amplitude": {"type": "flat", "rms": 0.5}, "periods": 2, "transient_periods": 1,
+             "seed": seed}
+            for purpose, cond, seed in (("identification", conditions[0], 1),
+                                        ("validation", conditions[1], 2))
+            for a in axes],
+    }
+
+
+#: One axis at 1 kHz (examples/plants/siso_1khz.yaml).
+SISO_PLAN = _plan("siso_1khz", 1e-3, ["x"], 500, 400.0, ("nominal", "shifted"))
 PLANTS = Path(__file__).resolve().parents[1] / "examples" / "plants"
+#: (plant file or None = the wafer stage exported at 5 kHz, plan, Cexp mass [kg] and
+#: crossover [Hz] for the plant): 1, 3 and 2 axes at 1, 10 and 5 kHz.
+USER_PLANTS = {
+    "siso_1khz": (PLANTS / "siso_1khz.yaml", SISO_PLAN, 2.0, 20.0),
+    "three_axis_10khz": (PLANTS / "three_axis_10khz.yaml",
+                         _plan("three", 1e-4, ["x", "y", "z"], 400, 2000.0,
+                               ("nominal", "shifted")), 10.0, 100.0),
+    "wafer_5khz": (None, _plan("wafer_5khz", 2e-4, ["x", "y"], 500, 1000.0,
+                               ("nominal", "x_far")), 20.0, 40.0),
+}
 
 
-def test_user_plant_file_in_the_rig_equals_offline(tmp_path: Path, ros_domain: int) -> None:
-    """A user plant file (SISO, 1 kHz) through the real rig gives the offline samples."""
+@pytest.mark.parametrize("name", list(USER_PLANTS))
+def test_user_plant_file_in_the_rig_equals_offline(tmp_path: Path, ros_domain: int,
+                                                   name: str) -> None:
+    """A user plant file through the real rig gives the samples of the offline simulator.
+
+    Done-when of issue 11 item 4, for 1 axis at 1 kHz, 3 axes at 10 kHz and the wafer
+    stage written as a plant file at 5 kHz: y, u equal ``simulate_closed_loop`` of the
+    same plan, controller and plant to 1e-9, r1, r2 the plan's, stamps ``k * Ts``.
+    """
+    import dataclasses
+
     from rcrid_nodes.controller import cexp, save_controller
-    from sim_plant.plant_file import load_plant_file
+    from sim_plant.model import WAFER_STAGE
+    from sim_plant.plant_file import load_plant_file, write_plant_file
 
-    plant_file = PLANTS / "siso_1khz.yaml"
+    plant_file, plan_doc, mass, bandwidth = USER_PLANTS[name]
+    if plant_file is None:  # the built-in stage at another rate, as a user would export it
+        plant_file = write_plant_file(dataclasses.replace(WAFER_STAGE, sample_time=2e-4),
+                                      tmp_path / "wafer_5khz.yaml")
     stage = load_plant_file(plant_file)
-    plan_path = tmp_path / "siso_plan.yaml"
-    plan_path.write_text(yaml.safe_dump(SISO_PLAN))
-    controller = tmp_path / "c_siso.json"
-    save_controller(cexp(2.0, 20.0, n_axes=1, sample_time=1e-3), controller, name="siso Cexp")
+    plan_path = tmp_path / "plan.yaml"
+    plan_path.write_text(yaml.safe_dump(plan_doc))
+    plan = load_plan(plan_path)
+    ts, n_axes = plan.sample_time, plan.n_axes
+    controller = tmp_path / "c.json"
+    save_controller(cexp(mass, bandwidth, n_axes=n_axes, sample_time=ts), controller,
+                    name=f"Cexp {name}")
     params = yaml.safe_load(RIG_PARAMS.read_text())
-    params["controller_node"]["ros__parameters"]["nominal_mass"] = 2.0  # the plant's 2 kg
+    params["controller_node"]["ros__parameters"]["nominal_mass"] = mass  # the plant's
     params_file = tmp_path / "rig.yaml"
     params_file.write_text(yaml.safe_dump(params))
-    run = run_experiment(plan_path, tmp_path / "bags" / "siso", domain_id=ros_domain,
+    run = run_experiment(plan_path, tmp_path / "bags" / name, domain_id=ros_domain,
                          params_file=params_file, stall_timeout=10.0, plant_file=plant_file,
                          controller_file=controller)
     assert run.ok, run.error
-    assert run.sample_time == 1e-3 and run.rtf > 0
+    assert run.sample_time == ts and run.rtf > 0
     rec = read_bag(run.bag_dir)
-    plan = load_plan(plan_path)
-    assert rec.plan.to_json() == plan.to_json() and rec.plan.axes == ("x",)
+    assert rec.plan.to_json() == plan.to_json() and rec.plan.axes == stage.axes
     n = plan.total_samples
     r = plan_signal(plan)
-    assert r.shape == (n, 2)
-    np.testing.assert_array_equal(rec.r2, r[:, :1])
-    np.testing.assert_array_equal(rec.r1, r[:, 1:])
-    seed = yaml.safe_load(RIG_PARAMS.read_text())["plant_node"]["ros__parameters"]["seed"]
-    noise = NoiseConfig(stage.noise.measurement_std, stage.noise.disturbance_std, seed)
+    assert r.shape == (n, 2 * n_axes)
+    np.testing.assert_array_equal(rec.r2, r[:, :n_axes])
+    np.testing.assert_array_equal(rec.r1, r[:, n_axes:])
+    seed = params["plant_node"]["ros__parameters"]["seed"]
+    levels = stage.noise or NoiseConfig(params["plant_node"]["ros__parameters"]["measurement_std"],
+                                        params["plant_node"]["ros__parameters"]["disturbance_std"])
+    noise = NoiseConfig(levels.measurement_std, levels.disturbance_std, seed)
     truth = simulate_closed_loop(rec.controller, r, plan.conditions, noise, stage=stage)
-    for name in ("y", "u"):
-        got, want = getattr(rec, name), truth[name]
-        assert got.shape == want.shape == (n, 1), name
+    for field in ("y", "u"):
+        got, want = getattr(rec, field), truth[field]
+        assert got.shape == want.shape == (n, n_axes), field
         scale = float(np.max(np.abs(want)))
-        assert scale > 0, f"{name} is identically zero: the test would be vacuous"
-        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * scale, err_msg=name)
-    # the stamps are k * 1 ms on every sample topic
+        assert scale > 0, f"{field} is identically zero: the test would be vacuous"
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * scale, err_msg=field)
+    ts_ns = round(ts * 1e9)
     msgs = _mcap_messages(run.bag_dir)
     for topic in ("/stage/y", "/stage/u", "/excitation/r1", "/excitation/r2"):
         ns = np.array([sec * 1_000_000_000 + nsec for sec, nsec in
                        (struct.unpack_from("<iI", d, 4) for d in msgs[topic])])
-        np.testing.assert_array_equal(ns, np.arange(n) * 1_000_000, err_msg=topic)
+        np.testing.assert_array_equal(ns, np.arange(n) * ts_ns, err_msg=topic)
 
 
 def test_plant_that_does_not_fit_the_plan_is_refused() -> None:
