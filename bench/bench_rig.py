@@ -10,6 +10,9 @@ Rows (all measured in this run, same transport, same raw WaitSet loop as the nod
   ``rcrid_nodes.experiment.run_experiment`` on a 10000-sample plan, without and with the
   plant's depth-two pipeline (``y[k+1]`` sent before ``u[k]`` arrives), and with a live
   identification node listening (the common case, ``make demo``);
+- ``rig, user plant``: the same rig with a user plant file (``plant_file``) and a Cexp for
+  it: one axis at 1 kHz and three axes at 10 kHz (``examples/plants``), samples per second
+  (the Python lockstep loop's rate hardly depends on ``n`` or ``Ts``);
 - ``bagwriter``: BagWriter.write of pre-serialized messages in one process (no DDS);
 - ``recorder in rig``: messages the recorder wrote per second during the rig run.
 
@@ -231,6 +234,45 @@ def rig(domain_id: int, pipeline: bool = True, identification: bool = False
     return run.rtf, written / run.wall_time, run.samples_done, cpu, load
 
 
+#: User plants of the benchmark: (plant file, Cexp mass [kg], crossover [Hz], period).
+USER_PLANTS = {"siso_1khz": ("siso_1khz.yaml", 2.0, 20.0, 500),
+               "three_axis_10khz": ("three_axis_10khz.yaml", 10.0, 100.0, 2000)}
+
+
+def rig_user_plant(domain_id: int, name: str) -> tuple[float, float, int, int, float]:
+    """Samples per second, RTF, samples, axes and Ts of the rig with a user plant file."""
+    from rcrid_nodes.controller import cexp, save_controller
+    from rcrid_nodes.experiment import config_path, run_experiment
+    from sim_plant.plant_file import load_plant_file
+
+    file, mass, bandwidth, period = USER_PLANTS[name]
+    plant_file = Path(__file__).resolve().parents[1] / "examples" / "plants" / file
+    stage = load_plant_file(plant_file)
+    ts = stage.sample_time
+    plan = {"name": name, "sample_time": ts, "axes": list(stage.axes), "period_samples": period,
+            "experiments": [{
+                "name": f"id_r1_{a}", "purpose": "identification", "condition": "nominal",
+                "excite": [f"r1_{a}"], "signs": [1],
+                "grid": {"type": "all", "f_min": 1.0 / (period * ts), "f_max": 0.4 / ts},
+                "amplitude": {"type": "flat", "rms": 0.5}, "periods": 4,
+                "transient_periods": 1, "seed": 1} for a in stage.axes]}
+    with tempfile.TemporaryDirectory() as tmp:
+        plan_path = Path(tmp) / "plan.yaml"
+        plan_path.write_text(yaml.safe_dump(plan))
+        controller = Path(tmp) / "c.json"
+        save_controller(cexp(mass, bandwidth, n_axes=len(stage.axes), sample_time=ts), controller)
+        params = Path(tmp) / "rig.yaml"
+        doc = yaml.safe_load(config_path("rig.yaml").read_text())
+        doc["controller_node"]["ros__parameters"]["nominal_mass"] = mass
+        params.write_text(yaml.safe_dump(doc))
+        run = run_experiment(plan_path, Path(tmp) / "bags" / name, domain_id=domain_id,
+                             params_file=params, plant_file=plant_file,
+                             controller_file=controller)
+    if not run.ok:
+        raise RuntimeError(run.error)
+    return run.rtf / ts, run.rtf, run.samples_done, len(stage.axes), ts
+
+
 def main() -> None:
     """Print the benchmark table."""
     domain = 90 + os.getpid() % 10
@@ -239,6 +281,7 @@ def main() -> None:
     rtf_serial = rig(domain, pipeline=False)[0]
     rtf_ident = rig(domain, pipeline=True, identification=True)[0]
     rtf, rec_rate, n, cpu, load = rig(domain)
+    users = {name: rig_user_plant(domain, name) for name in USER_PLANTS}
     writer = bagwriter_rate()
     cores = os.cpu_count() or 1
     rows = [
@@ -251,6 +294,9 @@ def main() -> None:
         ("rig + live identification, pipeline 2", f"{rtf_ident * _FS:8.0f} /s",
          f"RTF {rtf_ident:.2f}; target >= {TARGET_RTF_LISTENING}: "
          f"{'met' if rtf_ident >= TARGET_RTF_LISTENING else 'NOT met'}"),
+        *((f"rig, user plant {name}, {s} samples", f"{rate:8.0f} /s",
+           f"RTF {r:.2f} ({k} axes at {1e-3 / ts:g} kHz)")
+          for name, (rate, r, s, k, ts) in users.items()),
         ("recorder in rig (7 topics)", f"{rec_rate:8.0f} msg/s", ""),
         ("BagWriter.write, no DDS", f"{writer:8.0f} msg/s", ""),
     ]
