@@ -17,7 +17,6 @@ import sys
 import time
 from collections import deque
 
-import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -150,7 +149,7 @@ class PlantNode(Node):
         self._schedule: list[tuple[int, str]] | None = None
         self._total = 0
         self._k = 0
-        self._u: deque[np.ndarray] = deque()  # u[k], u[k+1] (pipeline) received
+        self._u: deque[tuple[float, ...]] = deque()  # u[k], u[k+1] (pipeline) received
         self._next_u = 0  # index the next u must carry
         self._heartbeat = Heartbeat("plant_node")
         self._plan = LatchedOnce("plant_node", TOPIC_PLAN)
