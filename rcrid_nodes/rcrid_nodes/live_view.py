@@ -36,6 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from rcrid_nodes.topics import SAMPLES
+
 #: The only interface the server binds (DDS and the live view stay on this machine).
 HOST = "127.0.0.1"
 #: Foxglove's default WebSocket port; 0 asks the system for a free one.
@@ -51,12 +53,12 @@ _NUM = {"type": "number"}
 _NUMS = {"type": "array", "items": _NUM}
 _SAMPLE = {"type": "object", "properties": {"k": {"type": "integer"}, "t": _NUM,
                                              "values": _NUMS}}
+#: Rig sample topic -> live channel (``/live`` + the topic, :data:`rcrid_nodes.topics.SAMPLES`).
+SAMPLE_CHANNELS: dict[str, str] = {t.name: f"/live{t.name}" for t in SAMPLES}
+
 #: Channel topic -> JSON schema.
 CHANNELS: dict[str, dict[str, Any]] = {
-    "/live/stage/y": _SAMPLE,
-    "/live/stage/u": _SAMPLE,
-    "/live/excitation/r1": _SAMPLE,
-    "/live/excitation/r2": _SAMPLE,
+    **dict.fromkeys(SAMPLE_CHANNELS.values(), _SAMPLE),
     "/live/progress": {"type": "object", "properties": {
         "received": {"type": "integer"}, "total": {"type": "integer"}, "fraction": _NUM,
         "experiment": {"type": "string"}, "period": {"type": "integer"},
@@ -71,14 +73,6 @@ CHANNELS: dict[str, dict[str, Any]] = {
         "f_hz": _NUMS, "alpha_sv_db": _NUMS, "beta_sv_db": _NUMS,
         "nominal_sv_max_db": _NUMS, "nominal_sv_min_db": _NUMS}},
     "/live/summary": {"type": "object"},
-}
-
-#: Rig sample topic -> live channel.
-SAMPLE_CHANNELS: dict[str, str] = {
-    "/stage/y": "/live/stage/y",
-    "/stage/u": "/live/stage/u",
-    "/excitation/r1": "/live/excitation/r1",
-    "/excitation/r2": "/live/excitation/r2",
 }
 
 _SUMMARY_KEYS = ("gamma", "gamma_lines", "gamma_guaranteed", "informative", "J_nominal",

@@ -35,7 +35,6 @@ from rcrid_nodes.qos import (
     READER_QOS,
     RECORDED_TOPICS,
     STATUS_QOS,
-    TOPIC_CEXP,
     TOPIC_PLAN,
     TOPIC_QOS,
     TOPIC_STATUS,
@@ -50,6 +49,7 @@ from rcrid_nodes.rawio import (
     node_main,
 )
 from rcrid_nodes.runner_link import READY_MARK, STATUS_MARK, send
+from rcrid_nodes.topics import RECORDED
 
 PARAMETERS = (
     ParamSpec("output_dir", "bags", "directory the bag directory is created in"),
@@ -62,7 +62,7 @@ PARAMETERS = (
 )
 
 _STAMP = struct.Struct("<iI")  # header.stamp (or Clock.clock) right after the encapsulation
-_LATCHED = (TOPIC_PLAN, TOPIC_CEXP)
+_LATCHED = tuple(t.name for t in RECORDED if t.is_latched)  # plan, controller
 #: Smallest sample-topic subscription depth accepted: 1 s of lag at 2.5 kHz.
 MIN_DEPTH = 2500
 
