@@ -255,3 +255,40 @@ def test_a_replayed_bag_of_the_old_message_types_is_named(tmp_path: Path, ros_en
     assert node.returncode == 1, err
     assert "is published as geometry_msgs/msg/" in err and "sensor_msgs/msg/JointState" in err, err
     assert "rcrid analyze" in err
+
+
+def test_replayed_siso_1khz_results_equal_offline(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    """One axis at 1 kHz (a user plant file): the live results equal the offline ones."""
+    from test_rig import PLANTS, SISO_PLAN
+
+    from rcrid_nodes.controller import cexp
+    from rcrid_nodes.pipeline import identify
+    from rcrid_nodes.plan import plan_from_dict, plan_signal
+    from rcrid_nodes.record import ExperimentRecord
+    from sim_plant.model import simulate_closed_loop
+    from sim_plant.plant_file import load_plant_file
+
+    plan = plan_from_dict(SISO_PLAN)
+    stage = load_plant_file(PLANTS / "siso_1khz.yaml")
+    controller = cexp(2.0, 20.0, n_axes=1, sample_time=1e-3)
+    r = plan_signal(plan)
+    sim = simulate_closed_loop(controller, r, plan.conditions, stage.noise, stage=stage)
+    bag = tmp_path / "siso"
+    write_record(bag, ExperimentRecord(plan=plan, controller=controller, k=np.arange(r.shape[0]),
+                                       y=sim["y"], u=sim["u"], r1=r[:, 1:], r2=r[:, :1],
+                                       source="siso"))
+    offline = identify([read_bag(bag)])
+    code, err, result, _topics, statuses = _replay(bag, tmp_path, ros_env)
+    assert code == 0, err
+    assert result is not None, f"no complete results; last status {statuses[-1] if statuses else None}"
+    summary, arrays = result
+    assert summary["sample_time"] == 1e-3
+    for key in SCALAR_TOPICS.values():
+        assert summary[key] == offline.summary[key], key
+    for key, _labels in ARRAY_TOPICS.values():
+        assert arrays[key].shape == np.shape(offline.arrays[key]), key
+        np.testing.assert_array_equal(arrays[key], offline.arrays[key], err_msg=key)
+    assert arrays["P_nominal"].shape[1:] == (1, 1)
+    A, B, C, D = (arrays[f"P_hat_{x}"] for x in "ABCD")
+    assert B.shape[1] == C.shape[0] == 1
+    np.testing.assert_array_equal(A, offline.arrays["P_hat_A"])
