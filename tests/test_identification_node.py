@@ -179,3 +179,116 @@ def test_lost_sample_is_an_error_and_nothing_is_published(tmp_path: Path, ros_en
     assert level == 2 and values["state"] == "error"
     assert "/stage/u" in message and "1234" in message, message
     assert "/stage/u" in err and "1234" in err
+
+
+@pytest.mark.parametrize(("n", "ts"), [(1, 1e-3), (3, 1e-4)])
+def test_result_messages_carry_n_by_n_results_and_their_sample_time(n: int, ts: float) -> None:
+    """Results of an n x n set at any Ts survive the result topics bit for bit (no DDS)."""
+    from types import SimpleNamespace
+
+    from rcrid_nodes.result_msgs import messages_to_results, multiarray_to_statespace, results_to_messages
+
+    rng = np.random.default_rng([n, 7])
+    nf, nx = 11, 2 * n + 1
+    arrays: dict[str, np.ndarray] = {}
+    for name in MODEL_TOPICS.values():
+        arrays |= {f"{name}_A": rng.standard_normal((nx, nx)), f"{name}_B": rng.standard_normal((nx, n)),
+                   f"{name}_C": rng.standard_normal((n, nx)), f"{name}_D": rng.standard_normal((n, n))}
+    for key, labels in ARRAY_TOPICS.values():
+        shape = [nf if lab == "frequency" else n for lab in labels]
+        complex_ = key in ("P_nominal", "frf_P")
+        a = rng.standard_normal(shape)
+        arrays[key] = a + 1j * rng.standard_normal(shape) if complex_ else a
+    summary = {"gamma": 0.25, "J_nominal": 1.5, "J_bound": 1.75, "J_wc": 1.6, "sample_time": ts,
+               "n_axes": n}
+    messages = results_to_messages(SimpleNamespace(summary=summary, arrays=arrays))
+    dims = {d.label: d.size for d in messages["/rcrid/bounds/alpha_elem"].layout.dim}
+    assert dims == {"frequency": nf, "output": n, "input": n}
+    *_, dt = multiarray_to_statespace(messages["/rcrid/model/P_hat"])
+    assert dt == ts
+    got_summary, got = messages_to_results(messages)
+    assert got_summary["sample_time"] == ts and got_summary["gamma"] == 0.25
+    assert set(got) == set(arrays)
+    for key, want in arrays.items():
+        assert got[key].shape == want.shape, key
+        np.testing.assert_array_equal(got[key], want, err_msg=key)
+
+
+def test_identification_node_does_not_import_the_cli(tmp_path: Path) -> None:
+    """Structure (issue 11): the node reads its pipeline config through the library."""
+    config = tmp_path / "pipeline.yaml"
+    config.write_text("n_starts: 1\n")
+    code = ("import sys\n"
+            "from rcrid_nodes.nodes import identification_node as m\n"
+            f"cfg = m._load_config({str(config)!r})\n"
+            "assert cfg.n_starts == 1, cfg\n"
+            "cli = sorted(k for k in sys.modules if k.startswith('rcrid_nodes.cli'))\n"
+            "assert not cli, cli\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+
+
+def test_a_replayed_bag_of_the_old_message_types_is_named(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    """A bag of PointStamped / Vector3Stamped replayed to the node: named error, not silence.
+
+    DDS never matches a JointState subscription with a PointStamped publisher; the node
+    sees the other type in the ROS graph and fails, naming it.
+    """
+    plan_path = tmp_path / "plan.yaml"
+    plan_path.write_text(yaml.safe_dump(MINI_PLAN))
+    bag = tmp_path / "legacy"
+    write_record(bag, simulated_record(load_plan(plan_path)), legacy=True)
+    node = subprocess.Popen(
+        [str(VENV_BIN / "identification_node"), "--ros-args", "-p", f"results_dir:={tmp_path / 'live'}",
+         "-p", "exit_when_done:=true", "-p", "status_period:=0.2"],
+        env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    player = subprocess.Popen(
+        [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}",
+         "-p", "wait_timeout:=60.0"],
+        env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        _out, err = node.communicate(timeout=60)
+    finally:
+        for p in (node, player):
+            if p.poll() is None:
+                p.kill()
+    assert node.returncode == 1, err
+    assert "is published as geometry_msgs/msg/" in err and "sensor_msgs/msg/JointState" in err, err
+    assert "rcrid analyze" in err
+
+
+def test_replayed_siso_1khz_results_equal_offline(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    """One axis at 1 kHz (a user plant file): the live results equal the offline ones."""
+    from test_rig import PLANTS, SISO_PLAN
+
+    from rcrid_nodes.controller import cexp
+    from rcrid_nodes.pipeline import identify
+    from rcrid_nodes.plan import plan_from_dict, plan_signal
+    from rcrid_nodes.record import ExperimentRecord
+    from sim_plant.model import simulate_closed_loop
+    from sim_plant.plant_file import load_plant_file
+
+    plan = plan_from_dict(SISO_PLAN)
+    stage = load_plant_file(PLANTS / "siso_1khz.yaml")
+    controller = cexp(2.0, 20.0, n_axes=1, sample_time=1e-3)
+    r = plan_signal(plan)
+    sim = simulate_closed_loop(controller, r, plan.conditions, stage.noise, stage=stage)
+    bag = tmp_path / "siso"
+    write_record(bag, ExperimentRecord(plan=plan, controller=controller, k=np.arange(r.shape[0]),
+                                       y=sim["y"], u=sim["u"], r1=r[:, 1:], r2=r[:, :1],
+                                       source="siso"))
+    offline = identify([read_bag(bag)])
+    code, err, result, _topics, statuses = _replay(bag, tmp_path, ros_env)
+    assert code == 0, err
+    assert result is not None, f"no complete results; last status {statuses[-1] if statuses else None}"
+    summary, arrays = result
+    assert summary["sample_time"] == 1e-3
+    for key in SCALAR_TOPICS.values():
+        assert summary[key] == offline.summary[key], key
+    for key, _labels in ARRAY_TOPICS.values():
+        assert arrays[key].shape == np.shape(offline.arrays[key]), key
+        np.testing.assert_array_equal(arrays[key], offline.arrays[key], err_msg=key)
+    assert arrays["P_nominal"].shape[1:] == (1, 1)
+    A, B, C, D = (arrays[f"P_hat_{x}"] for x in "ABCD")
+    assert B.shape[1] == C.shape[0] == 1
+    np.testing.assert_array_equal(A, offline.arrays["P_hat_A"])

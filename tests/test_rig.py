@@ -347,3 +347,138 @@ def test_publishers_wait_for_every_listener_the_graph_shows(ros_domain: int, mon
         assert peers.count("/rcrid_test/t", pub.get_subscription_count()) == 1
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def _plan(name: str, ts: float, axes: list[str], period: int, f_max: float,
+          conditions: tuple[str, str]) -> dict:
+    """Identification on ``conditions[0]``, validation on ``conditions[1]`` (a switch of the
+    user's plant mid-run), one experiment per force channel, 2 + 1 transient periods."""
+    return {
+        "name": name, "sample_time": ts, "axes": axes, "period_samples": period,
+        "experiments": [
+            {"name": f"{purpose[:3]}_{cond}_r1{a}", "purpose": purpose, "condition": cond,
+             "excite": [f"r1_{a}"], "signs": [1],
+             "grid": {"type": "all", "f_min": 1.0 / (period * ts), "f_max": f_max},
+             "amplitude": {"type": "flat", "rms": 0.5}, "periods": 2, "transient_periods": 1,
+             "seed": seed}
+            for purpose, cond, seed in (("identification", conditions[0], 1),
+                                        ("validation", conditions[1], 2))
+            for a in axes],
+    }
+
+
+#: One axis at 1 kHz (examples/plants/siso_1khz.yaml).
+SISO_PLAN = _plan("siso_1khz", 1e-3, ["x"], 500, 400.0, ("nominal", "shifted"))
+PLANTS = Path(__file__).resolve().parents[1] / "examples" / "plants"
+#: (plant file or None = the wafer stage exported at 5 kHz, plan, Cexp mass [kg] and
+#: crossover [Hz] for the plant): 1, 3 and 2 axes at 1, 10 and 5 kHz.
+USER_PLANTS = {
+    "siso_1khz": (PLANTS / "siso_1khz.yaml", SISO_PLAN, 2.0, 20.0),
+    "three_axis_10khz": (PLANTS / "three_axis_10khz.yaml",
+                         _plan("three", 1e-4, ["x", "y", "z"], 400, 2000.0,
+                               ("nominal", "shifted")), 10.0, 100.0),
+    "wafer_5khz": (None, _plan("wafer_5khz", 2e-4, ["x", "y"], 500, 1000.0,
+                               ("nominal", "x_far")), 20.0, 40.0),
+}
+
+
+@pytest.mark.parametrize("name", list(USER_PLANTS))
+def test_user_plant_file_in_the_rig_equals_offline(tmp_path: Path, ros_domain: int,
+                                                   name: str) -> None:
+    """A user plant file through the real rig gives the samples of the offline simulator.
+
+    Done-when of issue 11 item 4, for 1 axis at 1 kHz, 3 axes at 10 kHz and the wafer
+    stage written as a plant file at 5 kHz: y, u equal ``simulate_closed_loop`` of the
+    same plan, controller and plant to 1e-9, r1, r2 the plan's, stamps ``k * Ts``.
+    """
+    import dataclasses
+
+    from rcrid_nodes.controller import cexp, save_controller
+    from sim_plant.model import WAFER_STAGE
+    from sim_plant.plant_file import load_plant_file, write_plant_file
+
+    plant_file, plan_doc, mass, bandwidth = USER_PLANTS[name]
+    if plant_file is None:  # the built-in stage at another rate, as a user would export it
+        plant_file = write_plant_file(dataclasses.replace(WAFER_STAGE, sample_time=2e-4),
+                                      tmp_path / "wafer_5khz.yaml")
+    stage = load_plant_file(plant_file)
+    plan_path = tmp_path / "plan.yaml"
+    plan_path.write_text(yaml.safe_dump(plan_doc))
+    plan = load_plan(plan_path)
+    ts, n_axes = plan.sample_time, plan.n_axes
+    controller = tmp_path / "c.json"
+    save_controller(cexp(mass, bandwidth, n_axes=n_axes, sample_time=ts), controller,
+                    name=f"Cexp {name}")
+    params = yaml.safe_load(RIG_PARAMS.read_text())
+    params["controller_node"]["ros__parameters"]["nominal_mass"] = mass  # the plant's
+    params_file = tmp_path / "rig.yaml"
+    params_file.write_text(yaml.safe_dump(params))
+    run = run_experiment(plan_path, tmp_path / "bags" / name, domain_id=ros_domain,
+                         params_file=params_file, stall_timeout=10.0, plant_file=plant_file,
+                         controller_file=controller)
+    assert run.ok, run.error
+    assert run.sample_time == ts and run.rtf > 0
+    rec = read_bag(run.bag_dir)
+    assert rec.plan.to_json() == plan.to_json() and rec.plan.axes == stage.axes
+    n = plan.total_samples
+    r = plan_signal(plan)
+    assert r.shape == (n, 2 * n_axes)
+    np.testing.assert_array_equal(rec.r2, r[:, :n_axes])
+    np.testing.assert_array_equal(rec.r1, r[:, n_axes:])
+    seed = params["plant_node"]["ros__parameters"]["seed"]
+    levels = stage.noise or NoiseConfig(params["plant_node"]["ros__parameters"]["measurement_std"],
+                                        params["plant_node"]["ros__parameters"]["disturbance_std"])
+    noise = NoiseConfig(levels.measurement_std, levels.disturbance_std, seed)
+    truth = simulate_closed_loop(rec.controller, r, plan.conditions, noise, stage=stage)
+    for field in ("y", "u"):
+        got, want = getattr(rec, field), truth[field]
+        assert got.shape == want.shape == (n, n_axes), field
+        scale = float(np.max(np.abs(want)))
+        assert scale > 0, f"{field} is identically zero: the test would be vacuous"
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * scale, err_msg=field)
+    ts_ns = round(ts * 1e9)
+    msgs = _mcap_messages(run.bag_dir)
+    for topic in ("/stage/y", "/stage/u", "/excitation/r1", "/excitation/r2"):
+        ns = np.array([sec * 1_000_000_000 + nsec for sec, nsec in
+                       (struct.unpack_from("<iI", d, 4) for d in msgs[topic])])
+        np.testing.assert_array_equal(ns, np.arange(n) * ts_ns, err_msg=topic)
+
+
+def test_plant_that_does_not_fit_the_plan_is_refused() -> None:
+    """The plant's Ts and axes must be the plan's: named errors with both values."""
+    from sim_plant.model import WAFER_STAGE
+    from sim_plant.plant_file import load_plant_file
+    from sim_plant.plant_node import PlantMismatchError, check_stage_fits
+
+    siso = load_plant_file(PLANTS / "siso_1khz.yaml")
+    short = load_plan(SHORT_PLAN)  # 2.5 kHz, axes x, y
+    with pytest.raises(PlantMismatchError, match=r"'siso_1khz.yaml' has 0\.001 s .* the plan "
+                       r"'short' has 0\.0004 s"):
+        check_stage_fits(siso, short, "plant_file 'siso_1khz.yaml'")
+    d = dict(SISO_PLAN, axes=["a"],
+             experiments=[dict(e, excite=["r1_a"]) for e in SISO_PLAN["experiments"]])
+    from rcrid_nodes.plan import plan_from_dict
+
+    with pytest.raises(PlantMismatchError, match=r"axes \['x'\] but the plan 'siso_1khz' has \['a'\]"):
+        check_stage_fits(siso, plan_from_dict(d), "plant_file 'siso_1khz.yaml'")
+    check_stage_fits(siso, plan_from_dict(SISO_PLAN), "plant_file")  # fits
+    check_stage_fits(WAFER_STAGE, short, "the built-in wafer stage")
+
+
+def test_runner_names_a_plant_file_at_another_sample_time(tmp_path: Path, ros_domain: int) -> None:
+    """A 1 kHz plant file with the 2.5 kHz short plan: the plant node refuses it, named."""
+    run = run_experiment(SHORT_PLAN, tmp_path / "bags" / "mismatch", domain_id=ros_domain,
+                         stall_timeout=5.0, plant_file=PLANTS / "siso_1khz.yaml")
+    assert not run.ok
+    assert "plant_node exited with status 2" in run.error, run.error
+    assert "has 0.001 s (1000 Hz), the plan 'short' has 0.0004 s (2500 Hz)" in run.error, run.error
+
+
+def test_rcrid_experiment_refuses_a_missing_plant_file(tmp_path: Path) -> None:
+    rcrid = Path(sys.executable).with_name("rcrid")
+    res = subprocess.run([str(rcrid), "experiment", "--plant-file", str(tmp_path / "nope.yaml"),
+                          "--output-dir", str(tmp_path), "--bag-name", "b"],
+                         capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2, res.stderr
+    assert f"plant file not found: {tmp_path / 'nope.yaml'}" in res.stderr
+    assert not (tmp_path / "b").exists()

@@ -1,9 +1,11 @@
 # rcrid rig: parameters of the four node processes (ROS 2 params-file format).
 # `rcrid experiment --params FILE` passes this file to every node; each node refuses
 # unknown parameters and checks types and ranges (`ros2 param describe` shows them).
-# The runner overrides plan_file, output_dir, bag_name and the stall timeouts.
+# The runner overrides plan_file, output_dir, bag_name and the stall timeouts, and
+# plant_file / controller_file when given (`--plant-file`, `--controller`).
 plant_node:
   ros__parameters:
+    plant_file: ""              # empty: the built-in wafer stage; else a plant file (YAML)
     measurement_std: 2.0e-9     # white measurement noise on y [m]
     disturbance_std: 0.02       # white input force disturbance [N]
     seed: 0                     # noise seed
@@ -12,7 +14,9 @@ plant_node:
     start_timeout: 60.0         # [s] max wait for plan and subscribers
 controller_node:
   ros__parameters:
-    controller_file: ""         # empty: Cexp (rcrid_nodes.controller.cexp())
+    controller_file: ""         # empty: Cexp (rcrid_nodes.controller.cexp()) for the plan
+    nominal_mass: 20.0          # [kg] per axis: the rigid-body model the controller must
+                                # stabilise and Cexp is designed on (0: no check)
     min_subscribers: 2          # plant, recorder on /stage/u
     stall_timeout: 10.0
 excitation_node:

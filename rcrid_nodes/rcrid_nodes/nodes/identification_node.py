@@ -3,7 +3,7 @@
 Subscribes (serialized, ``raw=True``) to the plan, the controller and the four sample
 topics, collects the run with :class:`~rcrid_nodes.collector.SampleCollector` (every index
 checked), and once the plan is complete runs :func:`rcrid_nodes.pipeline.identify` on the
-resulting :class:`~rcrid_nodes.bag.ExperimentRecord` in a worker thread while the node keeps
+resulting :class:`~rcrid_nodes.record.ExperimentRecord` in a worker thread while the node keeps
 spinning. Results go to latched topics (:mod:`rcrid_nodes.result_msgs`, documented in
 ``docs/results_format.md``) and to ``results_dir`` through ``Results.save``; the status is a
 ``diagnostic_msgs/DiagnosticArray`` on ``/rcrid/status``.
@@ -25,16 +25,15 @@ import traceback
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PointStamped, Vector3Stamped
 from rclpy.node import Node
-from std_msgs.msg import String
 
 from rcrid_nodes import result_msgs
 from rcrid_nodes.collector import CONTROLLER_TOPIC, PLAN_TOPIC, SampleCollector
 from rcrid_nodes.errors import RcridError
 from rcrid_nodes.live_view import DEFAULT_DECIMATION, DEFAULT_PORT
-from rcrid_nodes.qos import LATCHED_QOS, LISTENER_QOS, TOPIC_R1, TOPIC_R2, TOPIC_U, TOPIC_Y
+from rcrid_nodes.qos import LATCHED_QOS, LISTENER_QOS, message_class
 from rcrid_nodes.rawio import ParamSpec, RawLoop, RigError, StopRequest, declare_checked, node_main
+from rcrid_nodes.topics import TOPICS, by_name
 
 PARAMS = (
     ParamSpec("results_dir", "results/live", "folder the results files are written to ('' = none)"),
@@ -53,14 +52,10 @@ PARAMS = (
 #: Seconds between live-view updates (10 Hz).
 LIVE_PERIOD = 0.1
 
-#: Topic -> message class of every subscription.
-INPUT_TOPICS: dict[str, type] = {
-    PLAN_TOPIC: String,
-    CONTROLLER_TOPIC: String,
-    TOPIC_Y: PointStamped,
-    TOPIC_U: Vector3Stamped,
-    TOPIC_R1: Vector3Stamped,
-    TOPIC_R2: PointStamped,
+#: Topic -> message type of every subscription: the plan, the controller and the four
+#: sample topics (:data:`rcrid_nodes.topics.TOPICS`).
+INPUT_TOPICS: dict[str, str] = {
+    t.name: t.msgtype for t in TOPICS if t.is_sample or t.name in (PLAN_TOPIC, CONTROLLER_TOPIC)
 }
 
 
@@ -74,8 +69,9 @@ class IdentificationNode(Node):
         self.collector = SampleCollector(self.params["source"])
         self.loop = RawLoop(self)
         for topic, msg_type in INPUT_TOPICS.items():
-            qos = LATCHED_QOS if msg_type is String else LISTENER_QOS
-            self.loop.subscribe(msg_type, topic, qos, lambda buf, t=topic: self.on_message(t, buf))
+            qos = LISTENER_QOS if by_name(topic).is_sample else LATCHED_QOS
+            self.loop.subscribe(message_class(msg_type), topic, qos,
+                                lambda buf, t=topic: self.on_message(t, buf))
         self.status_pub = self.create_publisher(DiagnosticArray, result_msgs.TOPIC_STATUS, LATCHED_QOS)
         self.result_pubs = {
             topic: self.create_publisher(msg_type, topic, LATCHED_QOS)
@@ -148,6 +144,8 @@ class IdentificationNode(Node):
                 self.live_view("update", self.collector, self.state)
                 self.next_live = now + LIVE_PERIOD
             if now >= next_status:
+                if self.state in ("waiting", "collecting"):
+                    self.check_publisher_types()
                 self.publish_status()
                 next_status = now + self.params["status_period"]
             if self.params["exit_when_done"] and self.state in ("done", "error"):
@@ -232,6 +230,21 @@ class IdentificationNode(Node):
         self.get_logger().error(message)
         self.publish_status()
 
+    def check_publisher_types(self) -> None:
+        """Fail, naming it, when a sample topic is published with another message type.
+
+        DDS never matches publishers and subscriptions of different types, so a player
+        replaying a bag recorded before JointState (PointStamped / Vector3Stamped) would
+        leave this node waiting without a word; such a bag is analysed offline instead.
+        """
+        for topic, msg_type in INPUT_TOPICS.items():
+            others = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)}
+                            - {msg_type})
+            if others:
+                self.fail(f"{topic} is published as {others[0]}, this node takes {msg_type} "
+                          "(a bag recorded before JointState? analyse it with `rcrid analyze`)")
+                return
+
     def publish_status(self) -> None:
         """Publish the current state on ``/rcrid/status``."""
         p = self.collector.progress()
@@ -277,11 +290,11 @@ def _load_config(path: str) -> Any:
     """Pipeline configuration from ``path`` (``None`` = the pipeline's defaults)."""
     if not path:
         return None
-    from rcrid_nodes.cli.analyze import load_config
+    from rcrid_nodes.pipeline import PipelineConfig
     from rcrid_nodes.rawio import ConfigError
 
     try:
-        return load_config(path)
+        return PipelineConfig.from_yaml(path)  # YAML is a superset of JSON
     except (OSError, ValueError) as exc:
         raise ConfigError(f"identification: parameter 'config' = {path!r}: {exc}") from exc
 
