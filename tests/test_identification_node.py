@@ -184,9 +184,8 @@ def test_lost_sample_is_an_error_and_nothing_is_published(tmp_path: Path, ros_en
 @pytest.mark.parametrize(("n", "ts"), [(1, 1e-3), (3, 1e-4)])
 def test_result_messages_carry_n_by_n_results_and_their_sample_time(n: int, ts: float) -> None:
     """Results of an n x n set at any Ts survive the result topics bit for bit (no DDS)."""
-    from types import SimpleNamespace
-
     from rcrid_nodes.result_msgs import messages_to_results, multiarray_to_statespace, results_to_messages
+    from rcrid_nodes.results import Results
 
     rng = np.random.default_rng([n, 7])
     nf, nx = 11, 2 * n + 1
@@ -199,9 +198,10 @@ def test_result_messages_carry_n_by_n_results_and_their_sample_time(n: int, ts: 
         complex_ = key in ("P_nominal", "frf_P")
         a = rng.standard_normal(shape)
         arrays[key] = a + 1j * rng.standard_normal(shape) if complex_ else a
-    summary = {"gamma": 0.25, "J_nominal": 1.5, "J_bound": 1.75, "J_wc": 1.6, "sample_time": ts,
-               "n_axes": n}
-    messages = results_to_messages(SimpleNamespace(summary=summary, arrays=arrays))
+    summary = {"plan": "p", "gamma": 0.25, "J_nominal": 1.5, "J_bound": 1.75, "J_wc": 1.6,
+               "sample_time": ts, "n_axes": n, "axes": [f"a{i}" for i in range(n)], "order": nx,
+               "gamma_guaranteed": True, "informative": True, "warnings": []}
+    messages = results_to_messages(Results(summary=summary, arrays=arrays))
     dims = {d.label: d.size for d in messages["/rcrid/bounds/alpha_elem"].layout.dim}
     assert dims == {"frequency": nf, "output": n, "input": n}
     *_, dt = multiarray_to_statespace(messages["/rcrid/model/P_hat"])

@@ -244,7 +244,7 @@ def test_node_refuses_unknown_parameter(ros_env: dict[str, str]) -> None:
 def test_params_file_with_unknown_node_is_refused(tmp_path: Path) -> None:
     bad = tmp_path / "rig.yaml"
     bad.write_text("plant_nod:\n  ros__parameters:\n    seed: 1\n")
-    with pytest.raises(ExperimentError, match="unknown node 'plant_nod'"):
+    with pytest.raises(ExperimentError, match=r"node names: unknown keys \['plant_nod'\]"):
         check_params_file(bad)
     check_params_file(RIG_PARAMS)  # the packaged one is fine
 

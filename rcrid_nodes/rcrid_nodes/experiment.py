@@ -110,23 +110,18 @@ def check_params_file(path: str | os.PathLike[str]) -> dict[str, dict[str, Any]]
     ExperimentError
         Naming the file and the offending key (or line and column).
     """
+    from rcrid_nodes import schema
     from rcrid_nodes.config_io import load_yaml_file
 
     p = Path(path)
     data = load_yaml_file(p, ExperimentError, "params file", syntax_label="",
                           allow_aliases=False)
-    if not isinstance(data, dict):
-        raise ExperimentError(f"params file {p}: must map node names to ros__parameters")
+    schema.mapping(data, f"params file {p}: node names", ExperimentError, {*NODE_MODULES, "/**"})
     for node, body in data.items():
-        if node not in NODE_MODULES and node != "/**":
-            raise ExperimentError(
-                f"params file {p}: unknown node {node!r}; known: {sorted(NODE_MODULES)}"
-            )
-        if not isinstance(body, dict) or set(body) != {"ros__parameters"} or not isinstance(
-            body["ros__parameters"], dict
-        ):
-            raise ExperimentError(f"params file {p}: {node}: needs exactly one key "
-                                  "'ros__parameters' holding a mapping")
+        where = f"params file {p}: {node}"
+        schema.mapping(body, where, ExperimentError, {"ros__parameters"}, {"ros__parameters"})
+        schema.mapping(body["ros__parameters"], f"{where}.ros__parameters", ExperimentError,
+                       body["ros__parameters"] if isinstance(body["ros__parameters"], dict) else ())
     return data
 
 

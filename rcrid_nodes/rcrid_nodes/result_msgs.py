@@ -46,13 +46,13 @@ import numpy as np
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
 
 from rcrid_nodes.errors import RcridError
-from rcrid_nodes.results import from_jsonable, to_jsonable
+from rcrid_nodes.results import ResultsFormatError, from_jsonable, to_jsonable
 
 NAMESPACE = "/rcrid"
 TOPIC_STATUS = f"{NAMESPACE}/status"
 TOPIC_SUMMARY = f"{NAMESPACE}/summary"
 
-#: Scalar result topics: topic -> key of ``Results.summary``.
+#: Scalar result topics: topic -> field of :class:`rcrid_nodes.results.Headline`.
 SCALAR_TOPICS: dict[str, str] = {
     f"{NAMESPACE}/gamma": "gamma",
     f"{NAMESPACE}/J_nominal": "J_nominal",
@@ -289,12 +289,14 @@ def results_to_messages(results: Any) -> dict[str, Any]:
 
     """
     summary, arrays = results.summary, results.arrays
+    try:
+        headline = results.headline
+    except ResultsFormatError as exc:
+        raise ResultMessageError(f"{exc} (needed for the result topics)") from None
     out: dict[str, Any] = {}
     for topic, key in SCALAR_TOPICS.items():
-        if key not in summary:
-            raise ResultMessageError(f"results summary lacks {key!r} needed for {topic}")
-        out[topic] = Float64(data=float(summary[key]))
-    dt = float(summary.get("sample_time", float("nan")))
+        out[topic] = Float64(data=float(getattr(headline, key)))
+    dt = headline.sample_time
     if not math.isfinite(dt):
         raise ResultMessageError("results summary lacks 'sample_time' needed for the models")
     for topic, name in MODEL_TOPICS.items():

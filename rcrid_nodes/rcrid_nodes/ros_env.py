@@ -57,9 +57,10 @@ def ros_environment(domain_id: int | None = None, base: dict | None = None) -> d
     env.update(dds_variables())
     env.pop("ROS_LOCALHOST_ONLY", None)
     if domain_id is not None:
-        if not 0 <= int(domain_id) <= 101:
-            raise ValueError(f"ROS_DOMAIN_ID must be in 0..101, got {domain_id}")
-        env["ROS_DOMAIN_ID"] = str(int(domain_id))
+        from rcrid_nodes import schema
+        from rcrid_nodes.errors import ParameterError
+
+        env["ROS_DOMAIN_ID"] = str(schema.integer(domain_id, "ROS_DOMAIN_ID", ParameterError, 0, 101))
     env.setdefault("ROS_DOMAIN_ID", "0")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env

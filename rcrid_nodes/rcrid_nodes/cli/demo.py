@@ -61,7 +61,9 @@ def _compare(live, offline) -> list[str]:
     import numpy as np
 
     diffs = []
-    for key in ("gamma", "gamma_unfalsified", "J_nominal", "J_bound", "J_wc", "criterion"):
+    if live.headline != offline.headline:
+        diffs.append(f"headline: live {live.headline} offline {offline.headline}")
+    for key in ("gamma_unfalsified", "criterion"):
         a, b = live.summary.get(key), offline.summary.get(key)
         if not (a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b))):
             diffs.append(f"{key}: live {a!r} offline {b!r}")

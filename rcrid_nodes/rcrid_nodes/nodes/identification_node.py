@@ -202,14 +202,13 @@ class IdentificationNode(Node):
             return
         for topic, msg in messages.items():
             self.result_pubs[topic].publish(msg)
-        s = results.summary
+        h = results.headline  # checked by result_messages above
         self.live_view("update", self.collector, "done")
-        self.live_view("publish_results", s, results.arrays)
-        for key in ("gamma", "gamma_lines", "gamma_unfalsified", "J_nominal", "J_bound",
-                    "J_wc", "order", "gamma_guaranteed", "informative"):
-            if key in s:
-                self.extra[key] = repr(s[key])
-        warnings = s.get("warnings", [])
+        self.live_view("publish_results", results.summary, results.arrays)
+        for key in ("gamma", "J_nominal", "J_bound", "J_wc", "order", "gamma_guaranteed",
+                    "informative"):
+            self.extra[key] = repr(getattr(h, key))
+        warnings = h.warnings
         self.extra["warnings"] = str(len(warnings))
         for i, w in enumerate(warnings):
             self.extra[f"warning {i}"] = w
@@ -218,8 +217,8 @@ class IdentificationNode(Node):
         self.state = "done"
         self.detail = "results published on /rcrid/*" + (
             f"; {len(warnings)} warning(s): the set is "
-            f"{'informative' if s.get('informative') else 'UNINFORMATIVE'}, gamma "
-            f"{'bounds' if s.get('gamma_guaranteed') else 'is an ESTIMATE of'} ||Du||_inf"
+            f"{'informative' if h.informative else 'UNINFORMATIVE'}, gamma "
+            f"{'bounds' if h.gamma_guaranteed else 'is an ESTIMATE of'} ||Du||_inf"
             if warnings else "")
         self.get_logger().info(f"results published: {self.extra}")
         self.publish_status()
