@@ -22,7 +22,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from rcrid_nodes.bag import read_bag  # noqa: E402
-from rcrid_nodes.lti import TS  # noqa: E402
 
 
 def main() -> None:
@@ -37,11 +36,11 @@ def main() -> None:
     fig, axes = plt.subplots(len(experiments), 1, figsize=(9, 2.4 * len(experiments)), squeeze=False)
     for ax, e in zip(axes[:, 0], experiments, strict=True):
         steady = record.y[e.steady_start : e.stop_sample]  # transient periods dropped
-        periods = steady.reshape(e.periods, e.period_samples, 2)
+        periods = steady.reshape(e.periods, e.period_samples, record.n_axes)
         Y = np.fft.rfft(periods, axis=1).mean(axis=0) / e.period_samples  # averaged over periods
-        f = np.fft.rfftfreq(e.period_samples, TS)
+        f = np.fft.rfftfreq(e.period_samples, record.sample_time)
         lines = np.asarray(e.lines)
-        for c, name in enumerate(("y_x", "y_y")):
+        for c, name in enumerate(f"y_{a}" for a in record.plan.axes):
             ax.loglog(f[1:], np.abs(Y[1:, c]), lw=0.6, label=name)
             ax.loglog(f[lines], np.abs(Y[lines, c]), ".", ms=2)
         ax.set_title(f"{e.name} ({e.purpose}, {e.condition}, excites {', '.join(e.excite)})", fontsize=9)

@@ -25,9 +25,8 @@ MAX_SAMPLE_TIME: float = 0.1
 #: Relative difference above which two sample times (plan, controller, weights) disagree.
 SAMPLE_TIME_RTOL: float = 1e-9
 
-# Deprecated aliases of the default, for modules that still assume the 2.5 kHz rig.
-TS: float = DEFAULT_SAMPLE_TIME
-FS: float = 1.0 / DEFAULT_SAMPLE_TIME
+#: :data:`DEFAULT_SAMPLE_TIME` in nanoseconds: the default of the stamp functions of
+#: :mod:`rcrid_nodes.cdr` (every caller with data passes the data's own).
 TS_NS: int = 400_000
 
 
