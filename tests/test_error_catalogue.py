@@ -378,7 +378,8 @@ ROWS = [
         [r"plan: experiments\[0\]: unknown keys \['perods'\]; allowed: \["]),
     # ---- rig params file (rcrid experiment --params: check_params_file before any node starts)
     Row("params_unknown_node", _params_row("controler_node:\n  ros__parameters: {stall_timeout: 3.0}\n"),
-        2, "params file", [r"params file .*rig\.yaml: node names: unknown keys \['controler_node'\]; allowed: \["]),
+        2, "params file",
+        [r"params file .*rig\.yaml: node names: unknown keys \['controler_node'\]; allowed: \["]),
 ]
 ROW_NAMES = [r.name for r in ROWS]
 
@@ -553,7 +554,9 @@ LOADER_ROWS = [
     ("plan_not_yaml", load_plan, "plan.yaml", "experiments: [\n", "PlanError",
      r"plan: .*plan\.yaml: not valid YAML"),
     ("params_no_ros_parameters", check_params_file, "rig.yaml", "controller_node:\n  stall_timeout: 3.0\n",
-     "ExperimentError", r"params file .*rig\.yaml: controller_node: unknown keys \['stall_timeout'\]; allowed: \['ros__parameters'\]"),
+     "ExperimentError",
+     r"params file .*rig\.yaml: controller_node: unknown keys \['stall_timeout'\]; "
+     r"allowed: \['ros__parameters'\]"),
     ("params_not_yaml", check_params_file, "rig.yaml", "controller_node: [\n", "ExperimentError",
      r"params file .*rig\.yaml: while parsing"),
     ("params_not_a_mapping", check_params_file, "rig.yaml", "- just\n- a list\n", "ExperimentError",
