@@ -371,7 +371,7 @@ def _plan(name: str, ts: float, axes: list[str], period: int, f_max: float,
 SISO_PLAN = _plan("siso_1khz", 1e-3, ["x"], 500, 400.0, ("nominal", "shifted"))
 PLANTS = Path(__file__).resolve().parents[1] / "examples" / "plants"
 #: (plant file or None = the wafer stage exported at 5 kHz, plan, Cexp mass [kg] and
-#: crossover [Hz] for the plant): 1, 3 and 2 axes at 1, 10 and 5 kHz.
+#: crossover [Hz] for the plant): 1, 3 and 2 axes at 1, 10, 5 and 20 kHz.
 USER_PLANTS = {
     "siso_1khz": (PLANTS / "siso_1khz.yaml", SISO_PLAN, 2.0, 20.0),
     "three_axis_10khz": (PLANTS / "three_axis_10khz.yaml",
@@ -379,6 +379,9 @@ USER_PLANTS = {
                                ("nominal", "shifted")), 10.0, 100.0),
     "wafer_5khz": (None, _plan("wafer_5khz", 2e-4, ["x", "y"], 500, 1000.0,
                                ("nominal", "x_far")), 20.0, 40.0),
+    # the top of the issue's 1-20 kHz range
+    "wafer_20khz": (None, _plan("wafer_20khz", 5e-5, ["x", "y"], 1000, 4000.0,
+                                ("nominal", "x_far")), 20.0, 40.0),
 }
 
 
@@ -388,7 +391,7 @@ def test_user_plant_file_in_the_rig_equals_offline(tmp_path: Path, ros_domain: i
     """A user plant file through the real rig gives the samples of the offline simulator.
 
     Done-when of issue 11 item 4, for 1 axis at 1 kHz, 3 axes at 10 kHz and the wafer
-    stage written as a plant file at 5 kHz: y, u equal ``simulate_closed_loop`` of the
+    stage written as a plant file at 5 kHz and 20 kHz: y, u equal ``simulate_closed_loop`` of the
     same plan, controller and plant to 1e-9, r1, r2 the plan's, stamps ``k * Ts``.
     """
     import dataclasses
@@ -399,8 +402,8 @@ def test_user_plant_file_in_the_rig_equals_offline(tmp_path: Path, ros_domain: i
 
     plant_file, plan_doc, mass, bandwidth = USER_PLANTS[name]
     if plant_file is None:  # the built-in stage at another rate, as a user would export it
-        plant_file = write_plant_file(dataclasses.replace(WAFER_STAGE, sample_time=2e-4),
-                                      tmp_path / "wafer_5khz.yaml")
+        stage = dataclasses.replace(WAFER_STAGE, sample_time=plan_doc["sample_time"])
+        plant_file = write_plant_file(stage, tmp_path / f"{name}.yaml")
     stage = load_plant_file(plant_file)
     plan_path = tmp_path / "plan.yaml"
     plan_path.write_text(yaml.safe_dump(plan_doc))
