@@ -220,3 +220,45 @@ def test_headline_is_the_typed_summary(tmp_path):
                           ({k: v for k, v in s.items() if k != "J_wc"}, "lacks 'J_wc'")):
         with pytest.raises(ResultsFormatError, match=match):
             Headline.from_summary(broken)
+
+
+def test_pipeline_at_20_khz_holds_the_truth_and_says_what_it_does_not_cover():
+    """20 kHz (the top of the issue's range): the wafer stage at Ts = 50 us, validation lines
+    only up to 1.5 kHz of the 10 kHz Nyquist band. gamma still holds the true plant's
+    ``sup sigma(Du)`` on the dense axis, and the result says it is not guaranteed, naming
+    the uncovered range."""
+    ts, period = 5e-5, 20_000  # 1 Hz lines
+    from sim_plant.model import WAFER_STAGE
+
+    stage = dataclasses.replace(WAFER_STAGE, sample_time=ts)
+
+    def exp(purpose: str, ch: str, seed: int, grid: dict) -> dict:
+        return {"name": f"{purpose[:3]}_{ch}", "purpose": purpose, "condition": "nominal",
+                "excite": [ch], "grid": grid, "amplitude": {"type": "flat", "rms": 2.0},
+                "periods": 3, "transient_periods": 1, "seed": seed}
+
+    from rcrid_nodes.plan import plan_from_dict
+
+    plan = plan_from_dict({"name": "p20", "sample_time": ts, "period_samples": period,
+                           "experiments": [
+                               *(exp("identification", c, 1, {"type": "log", "f_min": 1.0,
+                                                              "f_max": 2000.0, "n": 600})
+                                 for c in ("r1_x", "r1_y")),
+                               *(exp("validation", c, 2, {"type": "all", "f_min": 1.0,
+                                                          "f_max": 1500.0})
+                                 for c in ("r1_x", "r1_y"))]})
+    C = cexp(sample_time=ts)
+    r = plan_signal(plan)
+    sim = simulate_closed_loop(C, r, plan.conditions, NoiseConfig(seed=1), stage=stage)
+    record = ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
+                              u=sim["u"], r1=r[:, 2:], r2=r[:, :2], source="p20")
+    res = identify([record], PipelineConfig(n_bound_frequencies=500, bounds_max_points=4000))
+    s = res.summary
+    assert s["sample_time"] == ts and res.model("P_hat").dt == ts
+    f = np.geomspace(0.5, 0.5 / ts * 0.999, 40_000)
+    F = [freqresp(res.model(k), f) for k in ("N_hat", "D_hat", "Nc", "Dc")]
+    Du = perturbation_from_plant(true_plant_frf(f, "nominal", stage=stage), *F)
+    true_sup = float(np.linalg.svd(Du, compute_uv=False)[:, 0].max())
+    assert 0.0 < true_sup <= s["gamma"], (true_sup, s["gamma"])
+    assert not s["gamma_guaranteed"]
+    assert any(w.startswith("validation_range") and "10000 Hz" in w for w in s["warnings"])
