@@ -55,8 +55,41 @@ def ros_domain() -> Iterator[int]:
         _release_domain(d, fh)
 
 
+def _processes_in_domain(d: int) -> list[tuple[int, str]]:
+    """``(pid, command line)`` of this user's processes (not this one) in ROS domain ``d``."""
+    found, tag, me = [], f"ROS_DOMAIN_ID={d}".encode(), os.getpid()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit() or int(entry.name) == me:
+            continue
+        try:
+            if entry.stat().st_uid != os.getuid():
+                continue
+            if tag not in (entry / "environ").read_bytes().split(b"\0"):
+                continue
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+        found.append((int(entry.name), cmd.strip()))
+    return found
+
+
 def _release_domain(d: int, fh) -> None:
-    """Release a claimed domain; it rests :data:`DOMAIN_REST` seconds from now."""
+    """Release a claimed domain; it rests :data:`DOMAIN_REST` seconds from now.
+
+    A process a test left running in the domain (a player still waiting for subscribers, a
+    node whose runner died) would feed the next test's rig in this domain with samples of
+    another run; it is killed here and named on stderr, so the leak shows but cannot
+    falsify another test.
+    """
+    import signal
+    import sys
+
+    for pid, cmd in _processes_in_domain(d):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            continue
+        sys.stderr.write(f"\nconftest: killed process {pid} left in ROS domain {d}: {cmd[:200]}\n")
     os.utime(_LOCK_DIR / f"{d}.lock")
     fh.close()
 
