@@ -5,7 +5,11 @@
   the usual way to write ROS 2 MCAP from Python).
 - reader: ``read_bag`` (raw records, one vectorised decode per topic, all contract checks)
   into numpy vs ``rosbags`` AnyReader iterating and deserializing every message of the same
-  bag (issue 5 target: >= 4x).
+  bag (issue 5 target: >= 4x), and vs the fair baseline of issue 12: the ``mcap`` package's
+  readers (``StreamReader`` records in file order, ``make_reader(...).iter_messages()``)
+  collecting the raw bytes of every sample topic and decoding them with the same numpy
+  decoder (``JointStateLayout.decode_many``); both end in the same arrays as ``read_bag``
+  (checked).
 - write_record for the default plan (330k samples of the offline closed loop, 1.65 M
   messages): ``write_record`` (vectorised, ``rcrid_nodes.mcap_blocks``) vs
   ``write_record_per_message`` (one ``BagWriter.write`` per message, the old path); runs
@@ -145,6 +149,60 @@ def write_record_rows() -> None:
           f"{ratio:>7.1f}x  target >= {WRITE_RECORD_TARGET:.0f}x: {verdict}")
 
 
+def _mcap_file(bag: Path) -> Path:
+    (path,) = sorted(bag.glob("*.mcap"))
+    return path
+
+
+def read_with_mcap_stream(bag: Path) -> tuple[dict[str, tuple], int]:
+    """Every record of the bag's MCAP file by ``mcap.stream_reader.StreamReader``, in file
+    order; the sample topics' payloads decoded by ``JointStateLayout.decode_many``.
+
+    Returns ``{topic: (k, values)}`` and the number of messages seen.
+    """
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    topic_of: dict[int, str] = {}
+    payloads: dict[str, list[bytes]] = {t: [] for t in LAYOUTS}
+    n = 0
+    with _mcap_file(bag).open("rb") as fh:
+        for rec in StreamReader(fh).records:
+            if isinstance(rec, Message):
+                n += 1
+                out = payloads.get(topic_of[rec.channel_id])
+                if out is not None:
+                    out.append(rec.data)
+            elif isinstance(rec, Channel):
+                topic_of[rec.id] = rec.topic
+    return {t: LAYOUTS[t].decode_many(b) for t, b in payloads.items()}, n
+
+
+def read_with_mcap_reader(bag: Path) -> tuple[dict[str, tuple], int]:
+    """The same through ``mcap.reader.make_reader(...).iter_messages()`` (indexed, log-time order)."""
+    from mcap.reader import make_reader
+
+    payloads: dict[str, list[bytes]] = {t: [] for t in LAYOUTS}
+    n = 0
+    with _mcap_file(bag).open("rb") as fh:
+        for _schema, channel, message in make_reader(fh).iter_messages():
+            n += 1
+            out = payloads.get(channel.topic)
+            if out is not None:
+                out.append(message.data)
+    return {t: LAYOUTS[t].decode_many(b) for t, b in payloads.items()}, n
+
+
+def _check_same(decoded: dict[str, tuple], rec, what: str) -> None:
+    """The baseline's arrays equal read_bag's, bit for bit."""
+    import numpy as np
+
+    for t in topics.SAMPLES:
+        k, values = decoded[t.name]
+        np.testing.assert_array_equal(k, rec.k, err_msg=f"{what}: {t.name} k")
+        np.testing.assert_array_equal(values, getattr(rec, t.role), err_msg=f"{what}: {t.name}")
+
+
 def main() -> None:
     from mcap_ros2.writer import Writer as Ros2Writer
     from rosbags.highlevel import AnyReader
@@ -200,9 +258,21 @@ def main() -> None:
                     count += 1
             assert count == n
 
+        def mcap_stream() -> None:
+            decoded, count = read_with_mcap_stream(bag)
+            assert count == n
+
+        def mcap_indexed() -> None:
+            decoded, count = read_with_mcap_reader(bag)
+            assert count == n
+
+        _check_same(read_with_mcap_stream(bag)[0], rec, "mcap StreamReader")
+        _check_same(read_with_mcap_reader(bag)[0], rec, "mcap make_reader")
         t_ours_r = _best(ours_read)
         t_raw = _best(ours_raw)
         t_base_r = _best(baseline_read, 2)
+        t_stream = _best(mcap_stream, 2)
+        t_indexed = _best(mcap_indexed, 2)
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
@@ -217,8 +287,13 @@ def main() -> None:
             f"target >= {TARGET:.0f}x: {'MET' if t_base_r / t_ours_r >= TARGET else 'NOT MET'}",
         ),
         ("reader: iter_raw_messages (player path)", n / t_raw, t_base_r / t_raw, ""),
+        ("reader: mcap StreamReader + numpy decode", n / t_stream, t_base_r / t_stream,
+         f"fair baseline: read_bag {t_stream / t_ours_r:.1f}x faster"),
+        ("reader: mcap make_reader + numpy decode", n / t_indexed, t_base_r / t_indexed,
+         f"fair baseline: read_bag {t_indexed / t_ours_r:.1f}x faster"),
     ]
     print(f"bag of {n} messages ({SAMPLES} samples x 5 topics + plan + controller)")
+    print("ratio: against rosbags; the mcap rows decode with the same numpy decoder as read_bag")
     print(f"{'case':<46} {'msg/s':>12} {'ratio':>8}  note")
     for name, rate, ratio, note in rows:
         print(f"{name:<46} {rate:>12,.0f} {ratio:>7.1f}x  {note}")

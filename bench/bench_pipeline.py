@@ -2,17 +2,27 @@
 
 Usage: ``python -m bench pipeline`` (part of ``make bench``), or
 ``python -m bench.bench_pipeline [BAG]`` to time an existing bag. Without a bag, the default
-plan's bag is written first with BagWriter from the offline closed loop of sim_plant (the
-same messages the rig records, 5 per sample plus plan and controller).
+plan's bag is written first with ``write_record`` from the offline closed loop of sim_plant
+(the same messages the rig records, 5 per sample plus plan and controller).
 
-Both readers end with the same numpy arrays (y, u, r1, r2 as (N, 2) float64) and are checked
-equal, so the comparison is of the same work: rosbags deserializes each message into an
-object and the values are copied out; read_bag collects the raw bytes per channel and
-decodes each topic with one structured-dtype numpy pass.
+Reading: both readers end with the same numpy arrays (y, u, r1, r2 as (N, 2) float64) and
+are checked equal, so the comparison is of the same work: rosbags deserializes each message
+into an object and the values are copied out; read_bag collects the raw bytes per channel
+and decodes each topic with one structured-dtype numpy pass.
+
+Bag -> results (issue 12, item 6: below 3 s for the default plan): what ``rcrid analyze BAG
+-o OUT`` does (``read_bag(planned_reference=True)``, ``identify``, ``Results.save``), each
+in a fresh interpreter (imports counted), with the pipeline's stage breakdown. The same is
+run on the code before the speed-up (:data:`BASE_REV`, extracted with ``git archive``) in
+the same run, interleaved, best of :data:`REPEATS` each; the two results are checked equal
+(every summary number and array to 1e-12).
 """
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -20,7 +30,36 @@ from pathlib import Path
 
 import numpy as np
 
-SAMPLE_FIELDS = {"/stage/y": "y", "/stage/u": "u", "/excitation/r1": "r1", "/excitation/r2": "r2"}
+ROOT = Path(__file__).resolve().parent.parent
+#: The code before the bag -> results speed-up of issue 12 (the baseline of the ratio).
+BASE_REV = "f32a93e"
+#: Interleaved runs per code version (the best counts: 2 shared cores).
+REPEATS = 2
+#: Issue 12 target for bag -> results, default plan [s].
+TARGET_S = 3.0
+
+#: Sample topics -> (record field, JointState field) (docs/any_stage.md).
+SAMPLE_FIELDS = {"/stage/y": ("y", "position"), "/stage/u": ("u", "effort"),
+                 "/excitation/r1": ("r1", "effort"), "/excitation/r2": ("r2", "position")}
+
+#: Runs in a fresh interpreter on one checkout: argv = bag, output folder.
+_DRIVER = r"""
+import json, sys, time
+t0 = time.perf_counter()
+from rcrid_nodes.bag import read_bag
+from rcrid_nodes.pipeline import identify
+t1 = time.perf_counter()
+record = read_bag(sys.argv[1], planned_reference=True)
+t2 = time.perf_counter()
+results = identify([record])
+t3 = time.perf_counter()
+results.save(sys.argv[2] + "/noplots", plots=False)
+t4 = time.perf_counter()
+results.save(sys.argv[2] + "/plots", plots=True)
+t5 = time.perf_counter()
+print(json.dumps({"imports": t1 - t0, "read": t2 - t1, "identify": t3 - t2, "save": t4 - t3,
+                  "plots": (t5 - t4) - (t4 - t3), "timings": results.summary["timings"]}))
+"""
 
 
 def write_default_bag(bag_dir: Path) -> float:
@@ -48,7 +87,7 @@ def read_with_rosbags(bag: Path) -> tuple[dict[str, np.ndarray], int]:
     from rosbags.typesys import Stores, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
-    lists: dict[str, list[tuple[float, float]]] = {t: [] for t in SAMPLE_FIELDS}
+    lists: dict[str, list[np.ndarray]] = {t: [] for t in SAMPLE_FIELDS}
     n = 0
     with AnyReader([bag], default_typestore=store) as reader:
         for conn, _t, raw in reader.messages():
@@ -56,9 +95,8 @@ def read_with_rosbags(bag: Path) -> tuple[dict[str, np.ndarray], int]:
             n += 1
             out = lists.get(conn.topic)
             if out is not None:
-                v = msg.point if conn.msgtype.endswith("PointStamped") else msg.vector
-                out.append((v.x, v.y))
-    return {SAMPLE_FIELDS[t]: np.asarray(v) for t, v in lists.items()}, n
+                out.append(getattr(msg, SAMPLE_FIELDS[conn.topic][1]))
+    return {SAMPLE_FIELDS[t][0]: np.asarray(v) for t, v in lists.items()}, n
 
 
 def best_of(fn, repeats: int = 3) -> tuple[float, object]:
@@ -71,24 +109,11 @@ def best_of(fn, repeats: int = 3) -> tuple[float, object]:
     return best, result
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Print the reading table and the bag-to-results time."""
+def reading_rows(bag: Path) -> None:
+    """read_bag against rosbags on the same bag, arrays checked equal."""
     from rcrid_nodes.bag import bag_info, read_bag
-    from rcrid_nodes.pipeline import identify
 
-    argv = argv or []  # python -m bench calls main() without arguments
-    tmp = None
-    if argv:
-        bag = Path(argv[0])
-    else:
-        tmp = tempfile.TemporaryDirectory(prefix="rcrid-bench-")
-        bag = Path(tmp.name) / "default"
-        print(f"writing the default plan's bag from the offline closed loop ... "
-              f"{write_default_bag(bag):.1f} s")
-    info = bag_info(bag)
-    n_msgs = info["message_count"]
-    print(f"bag {bag}: {n_msgs} messages, {info['duration_ns'] * 1e-9:.1f} s of sim time")
-
+    n_msgs = bag_info(bag)["message_count"]
     t_fast, rec = best_of(lambda: read_bag(bag))
     t_rosbags, (arrays, n_rb) = best_of(lambda: read_with_rosbags(bag), repeats=1)
     assert n_rb == n_msgs, f"rosbags read {n_rb} messages, the bag holds {n_msgs}"
@@ -101,22 +126,114 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{'rcrid read_bag (raw bytes + numpy decode)':<44}{t_fast:>10.3f}{rate_fast:>14,.0f}")
     print(f"speed-up {rate_fast / rate_rb:.1f}x (target >= 4x); arrays equal bit for bit")
 
-    progress_t0 = time.perf_counter()
-    stages: list[tuple[str, float]] = []
+
+def _base_checkout(dest: Path) -> Path | None:
+    """The packages of :data:`BASE_REV` extracted into ``dest`` (``None`` without git)."""
+    try:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", BASE_REV, "rcrid_nodes",
+                                  "sim_plant"], check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
+    except (OSError, subprocess.CalledProcessError) as exc:
+        print(f"(no baseline: cannot extract {BASE_REV}: {exc})")
+        return None
+    return dest
+
+
+def _run_driver(code: Path, bag: Path, out: Path) -> dict:
+    """One bag -> results run in a fresh interpreter on the checkout ``code``."""
+    env = dict(os.environ, PYTHONPATH=f"{code / 'rcrid_nodes'}{os.pathsep}{code / 'sim_plant'}",
+               MPLBACKEND="Agg")
     t0 = time.perf_counter()
-    record = read_bag(bag)
-    t_read = time.perf_counter() - t0
-    results = identify([record], progress=lambda s, f: stages.append((s, time.perf_counter() - progress_t0)))
-    t_total = time.perf_counter() - t0
-    s = results.summary
+    done = subprocess.run([sys.executable, "-c", _DRIVER, str(bag), str(out)], env=env,
+                          check=True, capture_output=True, text=True)
+    d = json.loads(done.stdout.strip().splitlines()[-1])
+    d["process"] = time.perf_counter() - t0
+    d["bag_to_results"] = d["imports"] + d["read"] + d["identify"] + d["save"]
+    return d
+
+
+def _same_results(a: Path, b: Path) -> str:
+    """Largest relative difference of the arrays and summary numbers of two results."""
+    worst = 0.0
+    za, zb = np.load(a / "results.npz"), np.load(b / "results.npz")
+    for k in za.files:
+        x, y = za[k], zb[k]
+        if x.shape != y.shape or not np.array_equal(np.isfinite(x), np.isfinite(y)):
+            return f"array {k} differs in shape or finite pattern"
+        fin = np.isfinite(x)
+        if fin.any():
+            worst = max(worst, float(np.max(np.abs(x[fin] - y[fin])
+                                            / np.maximum(1.0, np.abs(x[fin])))))
+    sa = json.loads((a / "results.json").read_text())["summary"]
+    sb = json.loads((b / "results.json").read_text())["summary"]
+    for k, v in sa.items():
+        if isinstance(v, float) and k not in ("time_total",) and isinstance(sb.get(k), float):
+            worst = max(worst, abs(v - sb[k]) / max(1.0, abs(v)))
+    return f"max relative difference {worst:.1e}" + (" (<= 1e-12)" if worst <= 1e-12 else " (> 1e-12!)")
+
+
+def results_rows(bag: Path) -> None:
+    """Bag -> results for the default plan: before (BASE_REV) and now, same run."""
+    with tempfile.TemporaryDirectory(prefix="rcrid-bench-code-") as tmp:
+        tmp = Path(tmp)
+        (tmp / "base").mkdir()
+        base = _base_checkout(tmp / "base")
+        versions = {"now": ROOT} | ({f"before ({BASE_REV})": base} if base else {})
+        runs: dict[str, list[dict]] = {k: [] for k in versions}
+        for i in range(REPEATS):  # interleaved, so drifting load hits both
+            for name, code in versions.items():
+                runs[name].append(_run_driver(code, bag, tmp / f"{name[:3]}{i}"))
+        best = {k: min(v, key=lambda d: d["bag_to_results"]) for k, v in runs.items()}
+        same = (_same_results(tmp / "bef0" / "noplots", tmp / "now0" / "noplots")
+                if base else "")
+    stages = list(best["now"]["timings"])
+    for d in best.values():
+        stages += [s for s in d["timings"] if s not in stages]
+    cols = ["imports", "read", *stages, "other", "save", "bag_to_results", "plots", "process"]
     print()
-    print(f"bag to complete results (default plan, default config): {t_total:.1f} s "
-          f"(read {t_read:.2f} s, identify {t_total - t_read:.1f} s)")
-    print("  stage timings [s]: " + ", ".join(f"{k} {v:.2f}" for k, v in s.get("timings", {}).items()))
-    print(f"  order {s['order']}, gamma {s['gamma']:.4g}, J(P^,Cexp) {s['J_nominal']:.4g}, "
-          f"bound {s['J_bound']:.4g}, J_WC {s['J_wc']:.4g}")
-    if tmp is not None:
-        tmp.cleanup()
+    print(f"bag -> results, default plan: fresh interpreter per run, best of {REPEATS} "
+          f"interleaved runs each [s] (bag_to_results = imports + read + identify + save; "
+          f"plots extra; process = the whole interpreter)")
+    width = 10
+    print(f"{'code':<20}" + "".join(f"{c[:width - 1]:>{width}}" for c in cols))
+    for name, d in best.items():
+        row = dict(d["timings"])
+        row.update(imports=d["imports"], read=d["read"], save=d["save"], plots=d["plots"],
+                   bag_to_results=d["bag_to_results"], process=d["process"],
+                   other=d["identify"] - sum(d["timings"].values()))
+        print(f"{name:<20}" + "".join(
+            f"{row[c]:>{width}.2f}" if c in row else f"{'-':>{width}}" for c in cols))
+    now = best["now"]["bag_to_results"]
+    verdict = "MET" if now < TARGET_S else "NOT MET"
+    line = f"bag -> results {now:.2f} s, target < {TARGET_S:g} s: {verdict}"
+    if base:
+        before = best[f"before ({BASE_REV})"]["bag_to_results"]
+        line += f"; before {before:.2f} s, ratio {before / now:.1f}x; results: {same}"
+    print(line)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Print the reading table and the bag-to-results table."""
+    from rcrid_nodes.bag import bag_info
+
+    argv = argv or []  # python -m bench calls main() without arguments
+    tmp = None
+    if argv:
+        bag = Path(argv[0])
+    else:
+        tmp = tempfile.TemporaryDirectory(prefix="rcrid-bench-")
+        bag = Path(tmp.name) / "default"
+        print(f"writing the default plan's bag from the offline closed loop ... "
+              f"{write_default_bag(bag):.1f} s")
+    info = bag_info(bag)
+    print(f"bag {bag}: {info['message_count']} messages, {info['duration_ns'] * 1e-9:.1f} s "
+          "of sim time")
+    try:
+        reading_rows(bag)
+        results_rows(bag)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
 
 
 if __name__ == "__main__":

@@ -359,6 +359,15 @@ def identify_nominal(
     LowSignalToNoiseError
         The identification FRF's median signal-to-noise ratio is below :data:`MIN_FRF_SNR`.
     """
+    from rcrid_nodes.blas_threads import single_blas_thread
+
+    with single_blas_thread():  # small matrices: BLAS threads only contend (issue 12)
+        return _identify_nominal(records, config, progress)
+
+
+def _identify_nominal(records: Sequence[Any], config: PipelineConfig | None,
+                      progress: Progress | None) -> NominalModel:
+    """:func:`identify_nominal` (with one BLAS thread)."""
     from rcrid_nodes.factorizations import coinner_lcf, weighted_normalized_rcf
     from rcrid_nodes.fit import fit_control_relevant
     from rcrid_nodes.frf import closed_loop_frf, coprime_factor_frf
@@ -531,6 +540,15 @@ def identify(
     rcrid_nodes.errors.RcridError
         Any named error of the steps (FRF, fit, model set).
     """
+    from rcrid_nodes.blas_threads import single_blas_thread
+
+    with single_blas_thread():  # small matrices: BLAS threads only contend (issue 12)
+        return _identify(records, config, progress)
+
+
+def _identify(records: Sequence[Any], config: PipelineConfig | None,
+              progress: Progress | None) -> Any:
+    """:func:`identify` (with one BLAS thread)."""
     from rcrid_nodes.diagnostics import assess
     from rcrid_nodes.frf import closed_loop_frf, coprime_factor_frf
     from rcrid_nodes.gain_bounds import model_set_bounds
