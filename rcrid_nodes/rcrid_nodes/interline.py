@@ -114,8 +114,10 @@ class LocalModels:
     def evaluate(self, targets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Predictions ``(m, k, q)`` at angles ``targets`` ``(m, k)`` and their weights ``(m, k, W)``."""
         tt = (np.asarray(targets, float) - self.mid[:, None]) / self.scale[:, None]
-        Vt = _vander(tt, self.num.shape[1] - 1)
-        dt = 1.0 + np.einsum("mkl,ml->mk", _vander(tt, self.den.shape[1])[..., 1:], self.den)
+        dn, dd = self.num.shape[1] - 1, self.den.shape[1]
+        powers = _vander(tt, max(dn, dd))  # the same powers for numerator and denominator
+        Vt = np.ascontiguousarray(powers[..., : dn + 1])
+        dt = 1.0 + np.einsum("mkl,ml->mk", powers[..., 1 : dd + 1], self.den)
         c = (Vt @ self.gain) / dt[..., None]
         return np.einsum("mkw,mwq->mkq", c, self.data[self.windows]), c
 

@@ -44,7 +44,6 @@ Everything is vectorised over the points; the per-point work is ``O(n)``.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from fractions import Fraction
 
 import control
 import numpy as np
@@ -72,12 +71,28 @@ def unit_circle_points(f_hz: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndar
 # --- exact residuals ------------------------------------------------------------------
 
 def _ints(M: np.ndarray) -> tuple[np.ndarray, int]:
-    """``M = I * 2**e`` with an object array ``I`` of Python ints (exact)."""
+    """``M = I * 2**e`` with an object array ``I`` of Python ints (exact).
+
+    ``e <= 0`` is minus the largest power of two in the denominators of the entries as
+    reduced fractions (0 when all are integers). Each finite double is ``m 2**(x - 53)``
+    with the integer ``m = frexp mantissa * 2**53`` (exact); its reduced denominator is
+    ``2**max(0, 53 - x - tz(m))`` (``tz`` the trailing zero bits), so ``I = m 2**(x - 53 - e)``.
+    """
     M = np.asarray(M, dtype=float)
-    fr = [Fraction(float(x)) for x in M.ravel()]
-    e = -max((f.denominator.bit_length() - 1 for f in fr), default=0)
-    out = np.array([f.numerator * ((1 << -e) // f.denominator) for f in fr], dtype=object)
-    return out.reshape(M.shape), e
+    flat = M.ravel()
+    if not np.all(np.isfinite(flat)):
+        raise RealisationError("exact residuals need finite matrices")
+    mant, ex = np.frexp(flat)
+    m = np.abs(mant * 2.0**53).astype(np.int64)  # exact: 53-bit integers
+    low = m & -m  # lowest set bit (0 for zeros)
+    tz = np.where(m > 0, np.log2(np.where(m > 0, low, 1)).astype(np.int64), 0)
+    shift = ex.astype(np.int64) - 53  # entry = +-m 2**shift
+    k = np.where(m > 0, np.maximum(-(shift + tz), 0), 0)
+    e = -int(k.max()) if k.size else 0
+    sh = (shift - e).tolist()
+    out = [(-v if neg else v) << s_ if s_ >= 0 else (-v if neg else v) >> -s_
+           for v, s_, neg in zip(m.tolist(), sh, (mant < 0).tolist(), strict=True)]
+    return np.array(out, dtype=object).reshape(M.shape), e
 
 
 def _exact_sum_of_products(terms: list[tuple[float, np.ndarray, np.ndarray]]) -> np.ndarray:

@@ -498,13 +498,20 @@ def worst_case_performance(
     search = _search_grid(f_hz, search, N_hat, D_hat, Nc, Dc, C, P_hat,
                           *(getattr(weights, n) for n in ("Wy", "Wu", "V2", "V1")))
     defect = [0.0]
+    lfts: dict[bytes, LFT] = {}  # both searches start on the same base grid
+
+    def lft_at(f: np.ndarray) -> LFT:
+        key = np.asarray(f, float).tobytes()
+        if key not in lfts:
+            lfts[key] = performance_lft(N_hat, D_hat, Nc, Dc, C, weights, f)
+        return lfts[key]
 
     def nominal(f: np.ndarray) -> np.ndarray:
-        lft = performance_lft(N_hat, D_hat, Nc, Dc, C, weights, f)
+        lft = lft_at(f)
         return np.linalg.svd(lft.h22, compute_uv=False)[:, 0]
 
     def worst(f: np.ndarray) -> np.ndarray:
-        lft = performance_lft(N_hat, D_hat, Nc, Dc, C, weights, f)
+        lft = lft_at(f)
         su = np.linalg.svd(lft.h21, compute_uv=False)
         se = np.linalg.svd(lft.h12, compute_uv=False)
         defect[0] = max(defect[0], float(np.max(np.abs(su - 1))), float(np.max(np.abs(se - 1))))
