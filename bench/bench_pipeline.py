@@ -38,6 +38,11 @@ REPEATS = 2
 #: Issue 12 target for bag -> results, default plan [s].
 TARGET_S = 3.0
 
+#: ``summary["timings"]`` key of the wall time of the stages run side by side
+#: (``rcrid_nodes.pipeline.PARALLEL_STAGES``; absent before), and those stages.
+PARALLEL_KEY = "performance + gain bounds (side by side)"
+PARALLEL_PARTS = ("performance", "gain bounds")
+
 #: Sample topics -> (record field, JointState field) (docs/any_stage.md).
 SAMPLE_FIELDS = {"/stage/y": ("y", "position"), "/stage/u": ("u", "effort"),
                  "/excitation/r1": ("r1", "effort"), "/excitation/r2": ("r2", "position")}
@@ -190,17 +195,23 @@ def results_rows(bag: Path) -> None:
     for d in best.values():
         stages += [s for s in d["timings"] if s not in stages]
     cols = ["imports", "read", *stages, "other", "save", "bag_to_results", "plots", "process"]
+    names = {PARALLEL_KEY: "perf||bnd"}
     print()
     print(f"bag -> results, default plan: fresh interpreter per run, best of {REPEATS} "
           f"interleaved runs each [s] (bag_to_results = imports + read + identify + save; "
-          f"plots extra; process = the whole interpreter)")
+          f"plots extra; process = the whole interpreter; perf||bnd = wall time of the "
+          f"performance and the gain bounds, run side by side)")
     width = 10
-    print(f"{'code':<20}" + "".join(f"{c[:width - 1]:>{width}}" for c in cols))
+    print(f"{'code':<20}" + "".join(f"{names.get(c, c)[:width - 1]:>{width}}" for c in cols))
     for name, d in best.items():
         row = dict(d["timings"])
+        # stages that ran side by side count once, by the wall time of the pair
+        wall = row.get(PARALLEL_KEY)
+        counted = (sum(v for k, v in row.items() if k not in PARALLEL_PARTS + (PARALLEL_KEY,))
+                   + wall if wall is not None else sum(row.values()))
         row.update(imports=d["imports"], read=d["read"], save=d["save"], plots=d["plots"],
                    bag_to_results=d["bag_to_results"], process=d["process"],
-                   other=d["identify"] - sum(d["timings"].values()))
+                   other=d["identify"] - counted)
         print(f"{name:<20}" + "".join(
             f"{row[c]:>{width}.2f}" if c in row else f"{'-':>{width}}" for c in cols))
     now = best["now"]["bag_to_results"]

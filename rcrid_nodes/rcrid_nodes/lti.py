@@ -7,6 +7,9 @@ plain broadcasting (``@``, ``np.linalg.solve``) on the leading axis.
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -135,9 +138,46 @@ def freqresp(sys: control.StateSpace | control.TransferFunction, f_hz: np.ndarra
     n = A.shape[0]
     if n == 0:
         return np.broadcast_to(D.astype(complex), (f.size,) + D.shape).copy()
+    return C @ _resolvent_b(A, B, z) + D
+
+
+#: Resolvent solves ``(zI - A)^-1 B`` of the last few (A, B, grid) triples, by content.
+_RESOLVENT_CACHE: OrderedDict[bytes, np.ndarray] = OrderedDict()
+_RESOLVENT_LOCK = threading.Lock()
+#: Entries kept, and the largest solve kept [complex values].
+_RESOLVENT_ENTRIES = 24
+_RESOLVENT_MAX_VALUES = 2_000_000
+
+
+def _resolvent_b(A: np.ndarray, B: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``X = (z I - A)^-1 B`` per point (one batched solve), reused for the same content.
+
+    The pipeline evaluates the same realisations on the same grids several times (the
+    factors ``N^``, ``D^`` share their ``A`` and ``B``, so do ``Nc``, ``Dc``; gamma, the
+    performance and the diagnostics evaluate the same systems at the same lines): a solve
+    is looked up by a digest of ``A``, ``B`` and ``z``, so the result is the very same
+    array the solve would give. Callers get a read-only view.
+    """
+    h = hashlib.blake2b(digest_size=20)
+    for x in (A, B, z):
+        h.update(repr(x.shape).encode())
+        h.update(np.ascontiguousarray(x).tobytes())
+    key = h.digest()
+    with _RESOLVENT_LOCK:
+        X = _RESOLVENT_CACHE.get(key)
+        if X is not None:
+            _RESOLVENT_CACHE.move_to_end(key)
+            return X
+    n = A.shape[0]
     zI_A = z[:, None, None] * np.eye(n) - A
-    X = np.linalg.solve(zI_A, np.broadcast_to(B.astype(complex), (f.size,) + B.shape))
-    return C @ X + D
+    X = np.linalg.solve(zI_A, np.broadcast_to(B.astype(complex), (z.size,) + B.shape))
+    if X.size <= _RESOLVENT_MAX_VALUES:
+        X.flags.writeable = False
+        with _RESOLVENT_LOCK:
+            _RESOLVENT_CACHE[key] = X
+            while len(_RESOLVENT_CACHE) > _RESOLVENT_ENTRIES:
+                _RESOLVENT_CACHE.popitem(last=False)
+    return X
 
 
 def stamp_to_index(sec: np.ndarray, nanosec: np.ndarray, dt: float = DEFAULT_SAMPLE_TIME) -> np.ndarray:

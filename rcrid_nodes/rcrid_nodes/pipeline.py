@@ -23,6 +23,7 @@ import math
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,11 @@ MAX_PIPELINE_CONFIG_BYTES = MAX_CONFIG_BYTES
 #: and at 4.5 (0.002 N rms on the default identification plan) the fit no longer yields a
 #: model Cexp stabilizes.
 MIN_FRF_SNR = 10.0
+
+
+#: Key of ``summary["timings"]`` holding the wall time of the performance and the gain
+#: bounds, which run side by side (their own durations are under their names).
+PARALLEL_STAGES = "performance + gain bounds (side by side)"
 
 
 class PipelineError(RcridError):
@@ -595,23 +601,34 @@ def _identify(records: Sequence[Any], config: PipelineConfig | None,
                          resonances=[(r.f_hz, r.bandwidth_hz) for r in resonances])
     t0 = stage_done("gamma", t0)
 
-    # 5. performance: J(P^), Theorem 6 bound, exact worst case (mu)
-    report("performance", 0.7)
-    perf = worst_case_performance(fit.N_hat, fit.D_hat, ncf.Nc, ncf.Dc, C, weights, gam.gamma,
-                                  P_hat=fit.P_hat)
-    t0 = stage_done("performance", t0)
-
+    # 5. performance: J(P^), Theorem 6 bound, exact worst case (mu), and
     # 6. gain bounds of the set (Section IV), guaranteed at the grid lines and, as
     #    envelopes, on every interval between them (the grid is refined until the
-    #    envelopes are within bounds_rtol of the line values where the set is informative)
-    report("gain bounds", 0.85)
-    dt = float(rec_id.plan.sample_time)
-    f0 = np.geomspace(cfg.f_bounds_min, cfg.f_bounds_max_for(dt), cfg.n_bound_frequencies)
-    msb = model_set_bounds(fit.N_hat, fit.D_hat, ncf.Nc, ncf.Dc, gam.gamma, f0,
-                           rtol=cfg.bounds_rtol, max_points=cfg.bounds_max_points)
-    f, elem, sv = msb.f_hz, msb.points.elementwise, msb.points.singular_values
-    P_nom = freqresp(fit.P_hat, f)
-    t0 = stage_done("gain bounds", t0)
+    #    envelopes are within bounds_rtol of the line values where the set is informative).
+    #    Both need only the model and gamma: the performance runs in a second thread
+    #    beside the bounds (numpy releases the GIL in its loops; the same numbers).
+    report("performance", 0.7)
+
+    def performance_stage() -> tuple[Any, float]:
+        t_perf = time.perf_counter()
+        out = worst_case_performance(fit.N_hat, fit.D_hat, ncf.Nc, ncf.Dc, C, weights,
+                                     gam.gamma, P_hat=fit.P_hat)
+        return out, time.perf_counter() - t_perf
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="rcrid-performance") as pool:
+        perf_future = pool.submit(performance_stage)
+        report("gain bounds", 0.85)
+        t_bounds = time.perf_counter()
+        dt = float(rec_id.plan.sample_time)
+        f0 = np.geomspace(cfg.f_bounds_min, cfg.f_bounds_max_for(dt), cfg.n_bound_frequencies)
+        msb = model_set_bounds(fit.N_hat, fit.D_hat, ncf.Nc, ncf.Dc, gam.gamma, f0,
+                               rtol=cfg.bounds_rtol, max_points=cfg.bounds_max_points)
+        f, elem, sv = msb.f_hz, msb.points.elementwise, msb.points.singular_values
+        P_nom = freqresp(fit.P_hat, f)
+        t_bounds = time.perf_counter() - t_bounds
+        perf, timings["performance"] = perf_future.result()
+    timings["gain bounds"] = t_bounds
+    t0 = stage_done(PARALLEL_STAGES, t0)  # the wall time of the two side by side
 
     # 7. diagnostics: informativeness, well-posedness, validation resolution, transients
     gamma_sigma_h11 = msb.points.wellposed
