@@ -22,6 +22,7 @@ and in the README ("Decisions").
 from __future__ import annotations
 
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -44,6 +45,10 @@ from rcrid_nodes.model_set import (
     _stack,
     perturbation_from_factors,
 )
+
+#: Threads that bound the operating conditions side by side (2 cores on the reference
+#: machine; each thread's numpy work runs with the GIL released).
+CONDITION_THREADS = 2
 
 __all__ = [
     "ConditionUncertainty",
@@ -802,22 +807,35 @@ def estimate_gamma(
         pooled.setdefault(v.condition or v.name, []).append((v, f, Du, cdu, r))
 
     per, f_all, s_all, r_all, rec_all, cv_all, ff_all, uf_all, rf_all = ([] for _ in range(9))
-    for idx, (cond, items) in enumerate(pooled.items()):
+    all_lines = []
+    for cond, items in pooled.items():
         f = np.concatenate([it[1] for it in items])
         order = np.argsort(f, kind="stable")
         Du = np.concatenate([it[2] for it in items])[order]
         has_cov = all(it[3] is not None for it in items)
         dofs = [it[0].dof for it in items]
-        lines = _Lines(
+        all_lines.append((cond, _Lines(
             f=f[order], Du=Du,
             cov=np.concatenate([it[3] for it in items])[order] if has_cov else None,
             dof=(None if any(d is None for d in dofs) else min(dofs)) if has_cov else None,
             sigma=np.linalg.svd(Du, compute_uv=False)[:, 0],
             radius=np.concatenate([it[4] for it in items])[order],
             sources=tuple(dict.fromkeys(it[0].name for it in items)),
-        )
-        cu, cvr, ff, uf = _condition_bound(cond, lines, interline, level, sample_time,
-                                           resonances)
+        )))
+
+    def bound(cond_lines):
+        return _condition_bound(cond_lines[0], cond_lines[1], interline, level, sample_time,
+                                resonances)
+
+    # the conditions are independent: side by side in threads (numpy releases the GIL in
+    # its loops), results in the order of the conditions, the same numbers
+    if len(all_lines) > 1:
+        with ThreadPoolExecutor(max_workers=min(len(all_lines), CONDITION_THREADS),
+                                thread_name_prefix="rcrid-gamma") as pool:
+            bounds = list(pool.map(bound, all_lines))
+    else:
+        bounds = [bound(cl) for cl in all_lines]
+    for idx, ((_, lines), (cu, cvr, ff, uf)) in enumerate(zip(all_lines, bounds, strict=True)):
         per.append(cu)
         f_all.append(lines.f)
         s_all.append(lines.sigma)
