@@ -70,6 +70,7 @@ kept stable; optional line weights give the noise-weighted variant (``1 / sigma_
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import control
@@ -945,16 +946,22 @@ def _starts(P: np.ndarray, f: np.ndarray, st: Structure, weighted: np.ndarray | 
         if weighted is not None:
             specs.append((f"subspace q={q}, control-relevant line weights", q, weighted))
         specs.append((f"subspace q={q}, unweighted", q, None))
-    out = []
-    for name, q, w in specs[:n_starts]:
+
+    def start(spec: tuple[str, int, np.ndarray | None]) -> np.ndarray | None:
+        _, q, w = spec
         try:
             A, _, Cs = fd_subspace(P, f, n, q, w, dt=dt)
-            theta = structured_start(P, f, A, Cs, st, w, dt=dt)
+            return structured_start(P, f, A, Cs, st, w, dt=dt)
         except (np.linalg.LinAlgError, ValueError):
-            continue
-        if np.all(np.isfinite(theta)):
-            out.append((name, theta))
-    return out
+            return None
+
+    # independent starts side by side (numpy releases the GIL in LAPACK), in their order
+    specs = specs[:n_starts]
+    with ThreadPoolExecutor(max_workers=max(1, min(len(specs), 2)),
+                            thread_name_prefix="rcrid-fit-start") as pool:
+        thetas = list(pool.map(start, specs))
+    return [(name, theta) for (name, _, _), theta in zip(specs, thetas, strict=True)
+            if theta is not None and np.all(np.isfinite(theta))]
 
 
 def _dense_performance(P_hat: control.StateSpace, C: control.StateSpace, weights: Weights,

@@ -46,9 +46,9 @@ from rcrid_nodes.model_set import (
     perturbation_from_factors,
 )
 
-#: Threads that bound the operating conditions side by side (2 cores on the reference
-#: machine; each thread's numpy work runs with the GIL released).
-CONDITION_THREADS = 2
+#: Threads that bound the operating conditions side by side, at most (one per condition;
+#: each thread's numpy work runs with the GIL released).
+CONDITION_THREADS = 4
 
 __all__ = [
     "ConditionUncertainty",
