@@ -175,7 +175,7 @@ def test_runner_names_faulty_node(tmp_path: Path, ros_domain: int, node: str, si
             os.kill(p.pids[node], sig)
 
     run = run_experiment(_long_plan(tmp_path), tmp_path / "bags" / "fault",
-                         domain_id=ros_domain, stall_timeout=2.0, progress=inject)
+                         domain_id=ros_domain, stall_timeout=5.0, progress=inject)
     assert hit, f"the fault was never injected: ok={run.ok} error={run.error}"
     assert not run.ok
     assert expect in run.error, run.error

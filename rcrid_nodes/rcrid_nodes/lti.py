@@ -144,9 +144,9 @@ def freqresp(sys: control.StateSpace | control.TransferFunction, f_hz: np.ndarra
 #: Resolvent solves ``(zI - A)^-1 B`` of the last few (A, B, grid) triples, by content.
 _RESOLVENT_CACHE: OrderedDict[bytes, np.ndarray] = OrderedDict()
 _RESOLVENT_LOCK = threading.Lock()
-#: Entries kept, and the largest solve kept [complex values].
-_RESOLVENT_ENTRIES = 24
-_RESOLVENT_MAX_VALUES = 2_000_000
+#: Entries kept, and the largest solve kept [complex values]: at most 16 x 16 MB.
+_RESOLVENT_ENTRIES = 16
+_RESOLVENT_MAX_VALUES = 1_000_000
 
 
 def _resolvent_b(A: np.ndarray, B: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -160,7 +160,7 @@ def _resolvent_b(A: np.ndarray, B: np.ndarray, z: np.ndarray) -> np.ndarray:
     """
     h = hashlib.blake2b(digest_size=20)
     for x in (A, B, z):
-        h.update(repr(x.shape).encode())
+        h.update(f"{x.shape}{x.dtype.str}".encode())
         h.update(np.ascontiguousarray(x).tobytes())
     key = h.digest()
     with _RESOLVENT_LOCK:
