@@ -24,6 +24,8 @@ VERBS: dict[str, str] = {
     "report": "report",
     "table1": "table1",
     "demo": "demo",
+    "evaluate": "evaluate",
+    "iterate": "iterate",
 }
 
 
