@@ -1,6 +1,6 @@
 """The identify/design loop's table and the synthesis plots, on real identification data.
 
-The data: the short plan in closed loop with Cexp on sim_plant's wafer stage
+The data: the short plan (with 6 identification periods) in closed loop with Cexp on sim_plant's wafer stage
 (``simulate_closed_loop``, the samples the rig records), identified by
 :func:`rcrid_nodes.pipeline.identify`. The full ``rcrid iterate --rounds 3`` on the rig
 runs in ``make bench`` (bench/bench_iterate.py): minutes, not a unit test.
@@ -23,22 +23,34 @@ import pytest
 from conftest import simulated_record
 
 from rcrid_nodes.achieved import achieved_performance
-from rcrid_nodes.cli.iterate import RoundRow, format_table, rises, round_row, write_table
+from rcrid_nodes.cli.iterate import RoundRow, format_table, identify_and_design, rises, write_table
 from rcrid_nodes.experiment import config_path
 from rcrid_nodes.lti import freqresp
 from rcrid_nodes.model_set import model_from_perturbation
 from rcrid_nodes.performance import performance_lft
 from rcrid_nodes.pipeline import identify
-from rcrid_nodes.plan import load_plan
 from rcrid_nodes.synthesis_plots import sensitivity_bounds, sensitivity_lft, write_synthesis_figures
 from rcrid_nodes.weights import default_weights
 from sim_plant.model import true_plant_frf
 
 
+def lean_plan():
+    """The short plan with 6 steady periods of identification (5 degrees of freedom for the noise)."""
+    import yaml
+
+    from rcrid_nodes.plan import plan_from_dict
+
+    d = yaml.safe_load(config_path("short_plan.yaml").read_text())
+    for e in d["experiments"]:
+        if e["purpose"] == "identification":
+            e["periods"] = 6
+    return plan_from_dict(d)
+
+
 @pytest.fixture(scope="module")
 def short_set():
-    """The short plan with Cexp on the simulated stage, identified."""
-    record = simulated_record(load_plan(config_path("short_plan.yaml")), source="short-sim")
+    """The lean plan with Cexp on the simulated stage, identified."""
+    record = simulated_record(lean_plan(), source="short-sim")
     results = identify([record])
     models = {n: results.model(n) for n in ("N_hat", "D_hat", "Nc", "Dc", "Cexp")}
     return types.SimpleNamespace(record=record, results=results, weights=default_weights(), **models)
@@ -100,3 +112,53 @@ def test_a_rise_of_j_wc_is_reported_with_its_reason() -> None:
     assert "gamma 0.9 -> 1.2" in notes[0]
     notes = rises([_row(1, 0.9, 10.0, 8.0), _row(2, 0.8, 7.5, 8.4, measured=8.5)])
     assert "round 1's set did not hold the plant" in notes[0]
+
+
+def test_two_rounds_on_real_data(short_set, tmp_path: Path) -> None:
+    """Two rounds of the loop after their experiments (simulated short-plan runs).
+
+    Round 1 identifies around Cexp and designs C_1; round 2 runs C_1 (the experiment's
+    controller, so the set is built around C_1's factors), identifies and designs C_2.
+    The table carries the identification's, the measurement's and the certificate's
+    numbers; the measured and the true J(Po, C_1) lie below the J_WC round 1 certified.
+    """
+    from rcrid_nodes.controller import cexp, load_controller, save_controller
+    from rcrid_nodes.performance import criterion
+    from rcrid_nodes.synthesis import certify
+    from sim_plant.model import true_plant
+
+    designed = iter([cexp(bandwidth_hz=30.0), cexp(bandwidth_hz=40.0)])
+
+    def design(problem, path):  # a fixed design, certified on the round's set
+        C = next(designed)
+        save_controller(C, path, name=path.parent.name)
+        return certify(problem, C).to_dict()
+
+    plan = lean_plan()
+    rows, name, record = [], "Cexp", short_set.record
+    for k in (1, 2):
+        rdir = tmp_path / f"round-{k}"
+        rdir.mkdir()
+        row, cfile = identify_and_design(k, record, name, rdir, design=design, plots=False)
+        rows.append(row)
+        name = f"C_{k}"
+        record = simulated_record(plan, controller=load_controller(cfile), source=f"round-{k + 1}")
+    r1, r2 = rows
+    s1 = short_set.results.summary
+    assert (r1.j_nominal, r1.gamma, r1.j_wc_experimental) == (s1["J_nominal"], s1["gamma"], s1["J_wc"])
+    assert r1.controller_states == 8 and r2.experimental_controller == "C_1"
+    a1 = achieved_performance(short_set.record, short_set.weights)
+    assert (r1.measured_j, r1.measured_lower, r1.measured_upper) == (a1.j_measured, a1.lower, a1.upper)
+    # round 2 ran C_1: its measured J and the true J(Po, C_1) are below J_WC(C_1) of round 1
+    j_true = criterion(true_plant(), cexp(bandwidth_hz=30.0), short_set.weights).value
+    assert r2.measured_upper <= r1.j_wc_upper and j_true <= r1.j_wc_upper, (r2, r1, j_true)
+    assert r2.measured_lower <= j_true  # the sup between the lines is >= the lines' value
+    paths = write_table(rows, tmp_path)
+    doc = json.loads(paths["json"].read_text())
+    assert [d["j_wc_upper"] for d in doc["rounds"]] == [r1.j_wc_upper, r2.j_wc_upper]
+    assert doc["j_wc_non_increasing"] == (r2.j_wc_upper <= r1.j_wc_upper * (1 + 1e-6))
+    assert doc["j_wc_non_increasing"] == (rises(rows) == [])
+    text = paths["txt"].read_text()
+    assert text.splitlines()[2].startswith("2  ") and "C_1" in text and "yes" in text
+    assert paths["png"].is_file()
+    assert format_table(rows) in text

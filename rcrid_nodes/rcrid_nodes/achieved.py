@@ -277,7 +277,7 @@ def achieved_performance(record: Any, weights: Any, C: Any = None, *,
         np.sqrt(scipy.stats.f.ppf(per_element, 2, 2 * d) * v) for d, v in zip(dofs, var_sum, strict=True)])
     k = int(np.argmax(sigma))
     return AchievedPerformance(
-        j_measured=float(sigma[k]), lower=float(np.max(sigma - radius)),
+        j_measured=float(sigma[k]), lower=float(max(np.max(sigma - radius), 0.0)),
         upper=float(np.max(sigma + radius)), confidence=float(confidence),
         f_peak_hz=float(f_all[k]), f_hz=f_all, sigma=sigma, radius=radius, dof=int(min(dofs)),
         condition=str(frfs[0].condition), experiments=tuple(names), source=str(record.source))

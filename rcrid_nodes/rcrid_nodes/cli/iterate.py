@@ -22,6 +22,7 @@ import json
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from datetime import datetime
 from pathlib import Path
@@ -241,16 +242,95 @@ def _say(msg: str) -> None:
     print(f"rcrid iterate: {msg}", file=sys.stderr, flush=True)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run ``rcrid iterate``; returns the exit status."""
+#: ``design(problem, path) -> certificate dict``: writes the round's controller to ``path``
+#: (a controller file the controller node reads) and returns its certificate on the set.
+Design = Callable[[Any, Path], dict]
+
+
+def _synthesis_design(args: argparse.Namespace) -> Design:
+    """The design of ``rcrid iterate``: :func:`rcrid_nodes.synthesis.synthesize` (D-K iteration)."""
+    from rcrid_nodes.synthesis import save_synthesis, synthesize
+
+    def design(problem: Any, path: Path) -> dict:
+        syn = synthesize(problem, max_iterations=args.max_iterations, order=args.order,
+                         progress=lambda *a, **kw: _say(f"  synthesis {' '.join(map(str, a))}"))
+        save_synthesis(syn, path)
+        return syn.certificate.to_dict()
+
+    return design
+
+
+def identify_and_design(k: int, record: Any, name: str, rdir: Path, *, design: Design,
+                        config: Any = None, confidence: float = 0.95, plots: bool = True,
+                        label: str = "") -> tuple[RoundRow, Path]:
+    """One round after its experiment: identify the set, measure J, design C_k, plot.
+
+    Parameters
+    ----------
+    k : int
+        Round number.
+    record : rcrid_nodes.record.ExperimentRecord
+        The round's experiment (run with the controller ``name``).
+    name : str
+        Name of the experimental controller (Cexp, C_1, ...).
+    rdir : pathlib.Path
+        The round's folder: ``results/``, ``controller.json`` and the plots go there.
+    design : callable
+        ``design(problem, path) -> certificate dict`` (:data:`Design`).
+    config : rcrid_nodes.pipeline.PipelineConfig, optional
+        Identification options.
+    confidence : float
+        Level of the measured J's interval.
+    plots : bool
+        Write the results' and the synthesis' figures.
+    label : str
+        Shown after the round number in the progress lines (``"/3"``).
+
+    Returns
+    -------
+    row : RoundRow
+        The table row.
+    controller : pathlib.Path
+        The file of C_k (the next round's experimental controller).
+    """
     from rcrid_nodes.achieved import achieved_performance
-    from rcrid_nodes.bag import read_bag
-    from rcrid_nodes.cli.analyze import ProgressBar, load_config
+    from rcrid_nodes.cli.analyze import ProgressBar
     from rcrid_nodes.cli.evaluate import weights_of_results
     from rcrid_nodes.controller import load_controller
+    from rcrid_nodes.pipeline import identify
+    from rcrid_nodes.synthesis import SynthesisProblem
+
+    _say(f"round {k}{label}: identifying the model set around {name}")
+    bar = ProgressBar(sys.stderr)
+    results = identify([record], config, progress=bar)
+    bar.close()
+    results.save(rdir / "results", plots=plots)
+    weights = weights_of_results(rdir / "results", record.n_axes, record.sample_time)
+    achieved = achieved_performance(record, weights, confidence=confidence)
+    _say(f"round {k}{label}: J(P^, {name}) {results.summary['J_nominal']:.4g}, "
+         f"gamma {results.summary['gamma']:.4g}, J_WC {results.summary['J_wc']:.4g}; "
+         f"measured J(Po, {name}) {achieved.describe()}")
+    _say(f"round {k}{label}: designing C_{k} on the set")
+    problem = SynthesisProblem.from_results(rdir / "results")
+    controller = rdir / "controller.json"
+    cert = design(problem, controller)
+    row = round_row(k, name, results, achieved, cert)
+    _say(f"round {k}{label}: C_{k}: certified J_WC {row.j_wc_upper:.4g} "
+         f"(robustly stable: {row.robustly_stable})")
+    if plots:
+        from rcrid_nodes.synthesis_plots import write_synthesis_figures
+
+        write_synthesis_figures(problem, {name: record.controller,
+                                          f"C_{k}": load_controller(controller)}, rdir)
+    return row, controller
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``rcrid iterate``; returns the exit status."""
+    from rcrid_nodes.bag import read_bag
+    from rcrid_nodes.cli.analyze import load_config
     from rcrid_nodes.errors import RcridError
     from rcrid_nodes.experiment import ExperimentError, config_path, run_experiment
-    from rcrid_nodes.pipeline import identify
 
     if not 1 <= args.rounds <= 10 or not 0.0 < args.confidence < 1.0:
         print("rcrid iterate: --rounds must be in [1, 10] and --confidence in (0, 1)", file=sys.stderr)
@@ -272,8 +352,6 @@ def run(args: argparse.Namespace) -> int:
     name = "Cexp"
     status = EXIT_OK
     try:
-        from rcrid_nodes.synthesis import SynthesisProblem, save_synthesis, synthesize
-
         for k in range(1, args.rounds + 1):
             rdir = out / f"round-{k}"
             rdir.mkdir()
@@ -286,32 +364,10 @@ def run(args: argparse.Namespace) -> int:
                 raise RuntimeError(f"round {k}: experiment failed: {run_.error} (node logs "
                                    f"{run_.log_dir})")
             record = read_bag(run_.bag_dir)
-            _say(f"round {k}/{args.rounds}: identifying the model set around {name}")
-            bar = ProgressBar(sys.stderr)
-            results = identify([record], config, progress=bar)
-            bar.close()
-            results.save(rdir / "results", plots=not args.no_plots)
-            weights = weights_of_results(rdir / "results", record.n_axes, record.sample_time)
-            achieved = achieved_performance(record, weights, confidence=args.confidence)
-            _say(f"round {k}/{args.rounds}: J(P^, {name}) {results.summary['J_nominal']:.4g}, "
-                 f"gamma {results.summary['gamma']:.4g}, J_WC {results.summary['J_wc']:.4g}, "
-                 f"measured J(Po, {name}) {achieved.describe()}")
-            _say(f"round {k}/{args.rounds}: synthesizing C_{k} on the set")
-            problem = SynthesisProblem.from_results(rdir / "results")
-            syn = synthesize(problem, max_iterations=args.max_iterations, order=args.order,
-                             progress=lambda *a, **kw: _say(f"  synthesis {' '.join(map(str, a))}"))
-            controller_file = rdir / "controller.json"
-            save_synthesis(syn, controller_file)
-            cert = syn.certificate.to_dict()
-            row = round_row(k, name, results, achieved, cert)
+            row, controller_file = identify_and_design(
+                k, record, name, rdir, config=config, confidence=args.confidence,
+                plots=not args.no_plots, design=_synthesis_design(args), label=f"/{args.rounds}")
             rows.append(row)
-            _say(f"round {k}/{args.rounds}: C_{k}: certified J_WC {row.j_wc_upper:.4g} "
-                 f"(robustly stable: {row.robustly_stable})")
-            if not args.no_plots:
-                from rcrid_nodes.synthesis_plots import write_synthesis_figures
-
-                write_synthesis_figures(problem, {name: record.controller,
-                                                  f"C_{k}": load_controller(controller_file)}, rdir)
             write_table(rows, out, plots=False)
             name = f"C_{k}"
     except (ExperimentError, RuntimeError, RcridError, OSError) as exc:
