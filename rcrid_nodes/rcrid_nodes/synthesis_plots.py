@@ -109,7 +109,8 @@ def plot_controllers_bode(path: str | Path, f_hz: np.ndarray,
                 mag = _db(R[:, i, j])
                 mags.append(mag)
                 am.semilogx(f_hz, mag, color=c, lw=1.2, label=name)
-                ap.semilogx(f_hz, np.degrees(np.unwrap(np.angle(R[:, i, j]))), color=c, lw=1.0)
+                ph = np.degrees(np.unwrap(np.angle(R[:, i, j])))
+                ap.semilogx(f_hz, np.where(np.abs(R[:, i, j]) > 0, ph, np.nan), color=c, lw=1.0)
             if any(np.any(np.isfinite(m)) for m in mags):
                 am.set_ylim(*_limits(mags, 10.0))
             am.set_title(f"C{i + 1}{j + 1}", fontsize=10)
@@ -150,30 +151,33 @@ def plot_sensitivity(path: str | Path, f_hz: np.ndarray, curves: Mapping[str, Ma
         The file written.
     """
     path = Path(path)
-    fig, ax = plt.subplots(figsize=(10, 5.5))
+    fig, axes = plt.subplots(1, len(curves), figsize=(6 * len(curves) + 1, 5.5), sharey=True,
+                             squeeze=False)
     series = []
     for cv in curves.values():
         series += [_db(cv["nominal"][:, 0]), _db(cv["nominal"][:, -1])]
         series += [_db(x) for x in (cv["alpha"], cv["beta"]) if np.any(np.isfinite(_db(x)))]
     ylim = _limits(series, 10.0)
     ylim = (max(ylim[0], -120.0), min(ylim[1], 60.0))
-    for c, (name, cv) in zip(_COLORS * 4, curves.items(), strict=False):
+    for ax, c, (name, cv) in zip(axes[0], _COLORS * 4, curves.items(), strict=False):
         lo = np.where(np.isfinite(_db(cv["alpha"])), _db(cv["alpha"]), ylim[0])
         hi = np.where(np.isfinite(_db(cv["beta"])), _db(cv["beta"]), ylim[1])
-        ax.fill_between(f_hz, np.clip(lo, *ylim), np.clip(hi, *ylim), color=c, alpha=0.18,
-                        linewidth=0, label=f"{name}: model set")
+        ax.fill_between(f_hz, np.clip(lo, *ylim), np.clip(hi, *ylim), color=c, alpha=0.25,
+                        linewidth=0, label="model set (bounds)")
         sv = cv["nominal"]
         for k in range(sv.shape[1]):
             ax.semilogx(f_hz, _db(sv[:, k]), "-", color=c, lw=1.2,
-                        label=f"{name}: nominal model" if k == 0 else None)
-    ax.set_xscale("log")
-    ax.set_ylim(*ylim)
-    ax.set_xlim(f_hz[0], f_hz[-1])
-    ax.grid(True, which="both", alpha=0.3)
-    ax.set_xlabel("frequency [Hz]")
-    ax.set_ylabel("singular values [dB]")
-    ax.legend(loc="lower right", fontsize=8)
-    ax.set_title(title)
+                        label="nominal model" if k == 0 else None)
+        ax.set_xscale("log")
+        ax.set_ylim(*ylim)
+        ax.set_xlim(f_hz[0], f_hz[-1])
+        ax.grid(True, which="both", alpha=0.3)
+        ax.set_xlabel("frequency [Hz]")
+        ax.set_title(f"{name}: peak of the bound {20 * np.log10(np.max(cv['beta'])):.3g} dB",
+                     fontsize=10)
+        ax.legend(loc="lower right", fontsize=8)
+    axes[0][0].set_ylabel("singular values of S [dB]")
+    fig.suptitle(title)
     fig.tight_layout()
     _save_atomically(fig, path)
     return path
