@@ -39,22 +39,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def weights_of_results(results_dir: str | Path, n_axes: int, sample_time: float) -> Any:
-    """The weights a results folder was identified with (its pipeline configuration)."""
-    from rcrid_nodes.pipeline import PipelineConfig
-    from rcrid_nodes.results import Results
-    from rcrid_nodes.weights import Weights, default_weights
+    """The weights a results folder was identified with (checked against its factors (14))."""
+    from rcrid_nodes.errors import DimensionMismatchError
+    from rcrid_nodes.lti import check_same_sample_time
+    from rcrid_nodes.synthesis import SynthesisProblem
 
-    cfg = PipelineConfig.from_dict(dict(Results.load(results_dir).summary["config"]))
-    if cfg.weights_file:
-        return Weights.from_yaml(cfg.weights_file, n_axes=n_axes, sample_time=sample_time)
-    return default_weights(n_axes, sample_time)
+    w = SynthesisProblem.from_results(results_dir).weights
+    if w.n_axes != n_axes:
+        raise DimensionMismatchError(f"the weights of {results_dir} are {w.n_axes} x {w.n_axes}, "
+                                     f"the bag has {n_axes} axes")
+    check_same_sample_time(w.dt, f"the weights of {results_dir}", sample_time, "the bag")
+    return w
 
 
 def synthesis_summary(path: str | Path) -> dict[str, Any]:
-    """``{"j_wc_upper", "j_wc_lower", "j_nominal", "robustly_stable", ...}`` of a controller.json.
+    """The ``synthesis`` object of a controller.json (empty dict for a plain controller).
 
-    Reads the ``synthesis.certificate`` object ``rcrid synthesize`` writes (empty dict when
-    the file holds a plain controller).
+    ``rcrid synthesize`` writes ``certificate`` (``j_wc_upper``, ``j_wc_lower``,
+    ``j_nominal``, ``robustly_stable``, ...) of the new controller, ``certificate_exp`` of
+    Cexp and ``source``, the results folder of the set.
     """
     from rcrid_nodes.config_io import parse_json_text, read_text_file
     from rcrid_nodes.controller import MAX_CONTROLLER_BYTES, ControllerError
@@ -64,10 +67,7 @@ def synthesis_summary(path: str | Path) -> dict[str, Any]:
     d = parse_json_text(text, ControllerError, f"controller file {path}: invalid JSON",
                         MAX_CONTROLLER_BYTES, "MAX_CONTROLLER_BYTES")
     syn = d.get("synthesis") if isinstance(d, dict) else None
-    if not isinstance(syn, dict):
-        return {}
-    cert = syn.get("certificate", syn)
-    return dict(cert) if isinstance(cert, dict) else {}
+    return dict(syn) if isinstance(syn, dict) else {}
 
 
 def evaluate(bag: str | Path, synthesis: str | Path | None = None,
@@ -103,6 +103,9 @@ def evaluate(bag: str | Path, synthesis: str | Path | None = None,
     from rcrid_nodes.weights import default_weights
 
     rec = record if record is not None else read_bag(bag)
+    syn = synthesis_summary(synthesis) if synthesis is not None else {}
+    if weights_from is None and syn.get("source") and (Path(syn["source"]) / "results.json").is_file():
+        weights_from = syn["source"]  # the set the controller was synthesized on
     if weights_from is not None:
         w = weights_of_results(weights_from, rec.n_axes, rec.sample_time)
     else:
@@ -113,9 +116,11 @@ def evaluate(bag: str | Path, synthesis: str | Path | None = None,
                            "weights": str(weights_from) if weights_from else "default",
                            "controller_states": int(rec.controller.nstates)}
     if synthesis is not None:
-        cert = synthesis_summary(synthesis)
+        cert = syn.get("certificate") if isinstance(syn.get("certificate"), dict) else {}
         out["synthesis"] = str(synthesis)
         out["certificate"] = cert
+        if isinstance(syn.get("certificate_exp"), dict):
+            out["certificate_exp"] = syn["certificate_exp"]
         jwc = cert.get("j_wc_upper")
         if jwc is not None:
             out["j_wc_upper"] = float(jwc)
@@ -144,6 +149,8 @@ def format_evaluation(ev: dict[str, Any]) -> str:
             rows.append(("J_WC(C) mu lower", f"{float(c['j_wc_lower']):.4g}"))
         if c.get("j_nominal") is not None:
             rows.append(("predicted J(P^, C)", f"{float(c['j_nominal']):.4g}"))
+        if ev.get("certificate_exp", {}).get("j_wc_upper") is not None:
+            rows.append(("J_WC(Cexp) on the same set", f"{float(ev['certificate_exp']['j_wc_upper']):.4g}"))
         verdict = ("yes" if ev["below_j_wc"] else
                    "within the confidence" if ev["consistent"] else "NO: the set does not hold Po")
         rows.append(("measured <= J_WC", verdict))

@@ -253,7 +253,7 @@ def _synthesis_design(args: argparse.Namespace) -> Design:
 
     def design(problem: Any, path: Path) -> dict:
         syn = synthesize(problem, max_iterations=args.max_iterations, order=args.order,
-                         progress=lambda *a, **kw: _say(f"  synthesis {' '.join(map(str, a))}"))
+                         progress=lambda it, j, msg: _say(f"  synthesis {msg}"))
         save_synthesis(syn, path)
         return syn.certificate.to_dict()
 
