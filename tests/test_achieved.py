@@ -2,14 +2,19 @@
 
 The rig (plant, controller, excitation and recorder as separate node processes over
 loopback DDS) runs a lean identification plan (2 Hz lines from 2 Hz, where J of the stage
-peaks) once with Cexp and once with another stabilizing controller (from a file through
-the controller node). The measured ``max_k sigma_max(W T^ V)`` must lie within its
-confidence interval of the truth ``max_k sigma_max(W T(Po, C) V)`` computed from
-``sim_plant.model.true_plant_frf`` at the same lines, the interval must be informative
-(a few % wide), and the two controllers must be told apart.
+peaks) with Cexp and with a controller of ``rcrid synthesize``
+(``tests/data/synthesized_controller.json``: 16 states, full matrices, synthesized on the
+default demo results; the file holds its certificate), each through the controller node.
+The measured ``max_k sigma_max(W T^ V)`` must lie within its confidence interval of the
+truth ``max_k sigma_max(W T(Po, C) V)`` computed from ``sim_plant.model.true_plant_frf`` at
+the same lines, the interval must be informative (a few % wide), and the controllers must
+be told apart. The synthesized controller's true J(Po, C) (every operating condition) and
+the measured one lie below its certified J_WC.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +23,7 @@ from conftest import _claim_domain, _release_domain
 
 from rcrid_nodes.achieved import AchievedPerformanceError, achieved_performance
 from rcrid_nodes.bag import read_bag
-from rcrid_nodes.controller import cexp, save_controller
+from rcrid_nodes.controller import cexp, load_controller, save_controller
 from rcrid_nodes.experiment import run_experiment
 from rcrid_nodes.lti import freqresp
 from rcrid_nodes.performance import _weighted_closed_loop, criterion
@@ -44,7 +49,8 @@ def truth_at_lines(C, weights, f_hz: np.ndarray) -> np.ndarray:
     return np.linalg.svd(G, compute_uv=False)[:, 0]
 
 
-CONTROLLERS = {"Cexp": None, "C30": cexp(bandwidth_hz=30.0)}
+SYNTHESIZED = Path(__file__).parent / "data" / "synthesized_controller.json"
+CONTROLLERS = {"Cexp": None, "C_new": load_controller(SYNTHESIZED)}
 
 
 @pytest.fixture(scope="module")
@@ -85,16 +91,31 @@ def test_measured_j_within_confidence_of_truth(rig_records: dict, name: str) -> 
     # the supremum between the lines is at least the value at the lines (it is not measured)
     j_sup = criterion(true_plant(), C, w).value
     assert j_sup >= truth.max() - 1e-9 and j_sup >= a.lower
-    # 2 Hz lines from 2 Hz catch the stage's peak near 2.2 Hz to within 1 %
+    # 2 Hz lines from 2 Hz catch the peak near 2 Hz to within 1 %
     assert j_sup <= 1.01 * a.upper, (j_sup, a.describe())
 
 
+def test_synthesized_controller_is_below_its_certified_j_wc(rig_records: dict) -> None:
+    """True J(Po, C_new) on every operating condition and the measured one <= certified J_WC."""
+    from rcrid_nodes.cli.evaluate import evaluate
+
+    C = CONTROLLERS["C_new"]
+    assert C.nstates == 16
+    ev = evaluate(rig_records["C_new"].source, SYNTHESIZED, record=rig_records["C_new"])
+    jwc = ev["j_wc_upper"]
+    w = default_weights()
+    for cond in ("nominal", "x_far", "corner"):
+        assert criterion(true_plant(cond), C, w).value <= jwc, cond
+    assert ev["consistent"] and ev["measured"]["lower"] <= jwc
+    assert ev["measured"]["j_measured"] < 0.5 * ev["certificate_exp"]["j_wc_upper"]  # far below Cexp's
+
+
 def test_the_two_controllers_are_told_apart(rig_records: dict) -> None:
-    """C30 (30 Hz bandwidth) has a clearly higher J than Cexp: the intervals are disjoint."""
+    """C_new has a clearly lower J than Cexp: the intervals are disjoint."""
     w = default_weights()
     a0 = achieved_performance(rig_records["Cexp"], w)
-    a1 = achieved_performance(rig_records["C30"], w)
-    assert a0.upper < a1.lower, (a0.describe(), a1.describe())
+    a1 = achieved_performance(rig_records["C_new"], w)
+    assert a1.upper < a0.lower, (a0.describe(), a1.describe())
 
 
 def test_another_controller_than_the_recorded_one_is_refused(rig_records: dict) -> None:
