@@ -31,7 +31,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -50,13 +50,24 @@ from rcrid_nodes.performance import default_grid, hinf_bound, peak_search
 
 __all__ = [
     "Certificate",
+    "DScale",
     "NotCertifiedError",
     "SynthesisError",
     "SynthesisFailedError",
     "SynthesisInputError",
     "SynthesisProblem",
+    "SynthesisResult",
+    "balanced_truncation",
+    "bilinear_c2d",
+    "bilinear_d2c",
     "certify",
+    "fit_dscale",
     "generalized_plant",
+    "hinf_enclosure",
+    "j_wc",
+    "lower_lft",
+    "save_synthesis",
+    "synthesize",
     "uncertain_closed_loop",
 ]
 
@@ -68,6 +79,8 @@ ITERATION_LINES = 400
 REDUCTION_RTOL = 0.01
 #: Order of the D-scale filters (real poles and zeros in the bilinear plane).
 DSCALE_ORDER = 2
+#: The H-infinity controller is the central one this much (relative) above the optimal level.
+SUBOPTIMAL = 0.02
 #: Relative fall of J_WC below which the iteration stops.
 STOP_RTOL = 2e-3
 
@@ -114,6 +127,8 @@ class SynthesisProblem:
         Sample time [s].
     source : str
         Where the set came from (a results folder).
+    P_model : control.StateSpace, optional
+        The nominal model ``P^`` as stored (minimal); default: formed from the factors.
     """
 
     N_hat: control.StateSpace
@@ -125,6 +140,7 @@ class SynthesisProblem:
     gamma: float
     dt: float
     source: str = ""
+    P_model: control.StateSpace | None = None
 
     def __post_init__(self) -> None:
         _check_gamma(self.gamma)
@@ -176,7 +192,7 @@ class SynthesisProblem:
         d = Path(results_dir)
         try:
             res = Results.load(d)
-            models = {n: res.model(n) for n in ("N_hat", "D_hat", "Nc", "Dc", "Cexp")}
+            models = {n: res.model(n) for n in ("N_hat", "D_hat", "Nc", "Dc", "Cexp", "P_hat")}
             gamma = float(res.summary["gamma"])
             dt = float(res.summary["sample_time"])
         except (FileNotFoundError, ResultsFormatError, KeyError, OSError) as exc:
@@ -192,7 +208,7 @@ class SynthesisProblem:
         else:
             weights = default_weights(n, dt)
         problem = cls(models["N_hat"], models["D_hat"], models["Nc"], models["Dc"],
-                      models["Cexp"], weights, gamma, dt, str(d))
+                      models["Cexp"], weights, gamma, dt, str(d), models["P_hat"])
         problem.check_weights()
         return problem
 
@@ -229,9 +245,11 @@ class SynthesisProblem:
 
     @cached_property
     def P_hat(self) -> control.StateSpace:
-        """Nominal model ``P^ = N^ D^^-1`` (minimal where the reduction is exact)."""
+        """Nominal model ``P^ = N^ D^^-1`` (:attr:`P_model`, else formed from the factors)."""
         from rcrid_nodes.factorizations import exact_minreal
 
+        if self.P_model is not None:
+            return self.P_model
         A, B, C, D = _mats(self.plant_inverse)
         n = self.n_axes
         return exact_minreal(control.ss(A, B, C[:n], D[:n], self.dt))
@@ -338,8 +356,10 @@ def generalized_plant(problem: SynthesisProblem) -> control.StateSpace:
 
 def lower_lft(G: control.StateSpace, K: control.StateSpace, nmeas: int, ncon: int
               ) -> control.StateSpace:
-    """``Fl(G, K)``: the last ``nmeas`` outputs of ``G`` into ``K``, ``K`` into its last
-    ``ncon`` inputs (``u = K y``); the states are ``G``'s then ``K``'s."""
+    """``Fl(G, K)``: ``K`` from the last ``nmeas`` outputs to the last ``ncon`` inputs.
+
+    ``u = K y``; the states are ``G``'s, then ``K``'s.
+    """
     A, B, C, D = _mats(G)
     Ak, Bk, Ck, Dk = _mats(K)
     nw, nz = B.shape[1] - ncon, C.shape[0] - nmeas
@@ -622,3 +642,375 @@ def hinf_enclosure(sys: control.StateSpace, f_hz: np.ndarray) -> tuple[float, fl
                 break
             level *= 1.05
     return float(upper + tail) * (1.0 + 1e-12), peak
+
+
+# --- D-K iteration --------------------------------------------------------------------
+
+def _omega(f_hz: np.ndarray, dt: float) -> np.ndarray:
+    """Bilinear-plane frequency ``tan(pi f dt)`` of the lines ``f_hz``."""
+    return np.tan(np.pi * np.asarray(f_hz, float) * dt)
+
+
+def _siso(zeros: np.ndarray, poles: np.ndarray, gain: float) -> control.StateSpace:
+    """Continuous ``gain * prod (s + z_i) / (s + p_i)`` as a state-space system."""
+    num = np.atleast_1d(np.poly(-np.asarray(zeros, float))) * gain
+    den = np.atleast_1d(np.poly(-np.asarray(poles, float)))
+    return control.ss(control.tf(num, den))
+
+
+@dataclass(frozen=True)
+class DScale:
+    """A D-scale ``d(s) = k prod (s + z_i)/(s + p_i)`` in the bilinear plane.
+
+    Stable and minimum phase since every ``z_i, p_i > 0``.
+    """
+
+    zeros: tuple[float, ...]
+    poles: tuple[float, ...]
+    gain: float
+
+    @property
+    def order(self) -> int:
+        """Number of poles."""
+        return len(self.poles)
+
+    def magnitude(self, omega: np.ndarray) -> np.ndarray:
+        """``|d(j omega)|``."""
+        out = np.full(np.shape(omega), abs(self.gain), float)
+        for z, p in zip(self.zeros, self.poles, strict=True):
+            out *= np.sqrt((omega**2 + z * z) / (omega**2 + p * p))
+        return out
+
+    def system(self, inverse: bool = False) -> control.StateSpace:
+        """``d`` (or ``1 / d``) as a continuous SISO system."""
+        z, p = np.array(self.zeros), np.array(self.poles)
+        return _siso(p, z, 1.0 / self.gain) if inverse else _siso(z, p, self.gain)
+
+    def to_dict(self) -> dict:
+        """JSON-safe form."""
+        return {"zeros": list(self.zeros), "poles": list(self.poles), "gain": self.gain}
+
+
+def fit_dscale(omega: np.ndarray, target: np.ndarray, weight: np.ndarray, order: int
+               ) -> DScale:
+    """Stable minimum-phase fit of ``|d(j omega)| ~ target`` in log magnitude (weighted).
+
+    Zeros and poles are parametrized by their logarithms (so they stay positive: stable
+    and minimum phase) and fitted by nonlinear least squares from a flat start.
+    """
+    ok = np.isfinite(target) & (target > 0) & np.isfinite(omega)
+    w_, t_, x_ = weight[ok], np.log(target[ok]), omega[ok]
+    k0 = float(np.sum(w_ * t_) / np.sum(w_))
+    if order == 0 or x_.size < 3 * order + 2:
+        return DScale((), (), float(np.exp(k0)))
+    anchors = np.geomspace(max(x_.min(), 1e-8), min(x_.max(), 1e3), order + 2)[1:-1]
+    x0 = np.concatenate([[k0], np.log(anchors), np.log(anchors) + 1e-3])
+    sw = np.sqrt(w_)
+
+    def resid(x: np.ndarray) -> np.ndarray:
+        z, p = np.exp(x[1:1 + order]), np.exp(x[1 + order:])
+        model = x[0] + 0.5 * np.sum(np.log((x_[:, None] ** 2 + z**2) / (x_[:, None] ** 2 + p**2)),
+                                    axis=1)
+        return sw * (model - t_)
+
+    lo = np.concatenate([[-np.inf], np.full(2 * order, np.log(1e-9))])
+    hi = np.concatenate([[np.inf], np.full(2 * order, np.log(1e4))])
+    sol = scipy.optimize.least_squares(resid, np.clip(x0, lo + 1e-9, hi - 1e-9),
+                                       bounds=(lo, hi), max_nfev=400)
+    x = sol.x
+    return DScale(tuple(np.exp(x[1:1 + order])), tuple(np.exp(x[1 + order:])),
+                  float(np.exp(x[0])))
+
+
+def _hinfsyn(P: control.StateSpace, n: int, gamma0: float = 20.0
+             ) -> tuple[control.StateSpace, float]:
+    """H-infinity synthesis (SLICOT ``SB10AD``): the controller and its level.
+
+    The measurements are scaled to unit feedthrough, the realization balanced (``TB01ID``),
+    the level found by bisection from ``gamma0`` and the central controller taken
+    :data:`SUBOPTIMAL` above it; a feedthrough ``D22`` is handled by the loop shift
+    ``K = (I + K0 D22)^-1 K0``.
+    """
+    from slycot import sb10ad, tb01id
+
+    A, B, C, D = (m.copy() for m in _mats(P))
+    # measurements in units of their noise feedthrough (e = V2 d2 - y is ~1e-6 m)
+    s_e = float(np.linalg.svd(D[-n:, :-n], compute_uv=False)[0])
+    C[-n:] /= s_e
+    D[-n:] /= s_e
+    # state scaling of the system matrix (SLICOT TB01ID): the Riccati solver's rank
+    # tests fail on the raw realization (entries from 1e-9 to 1e8)
+    _, A, B, C, _ = tb01id(A.shape[0], B.shape[1], C.shape[0], 0.0, A, B, C, job="A")
+    D22 = D[-n:, -n:].copy()
+    D0 = D.copy()
+    D0[-n:, -n:] = 0.0
+    N, m, p = A.shape[0], B.shape[1], C.shape[0]
+    try:
+        # bisection for the optimal level (python-control's hinfsyn also scans: minutes),
+        # then the central controller a little above it (better conditioned)
+        gam = sb10ad(N, m, p, n, n, gamma0, A, B, C, D0, job=1, gtol=1e-3)[0]
+        gam_sub = float(gam) * (1.0 + SUBOPTIMAL)
+        out = sb10ad(N, m, p, n, n, gam_sub, A, B, C, D0, job=4)
+    except Exception as exc:  # noqa: BLE001 - slycot raises several types
+        text = " ".join(str(exc).split())
+        raise SynthesisFailedError(f"synthesis: the H-infinity step failed ({type(exc).__name__}"
+                                   f": {text[:160]})") from None
+    K0 = control.ss(*out[1:5])
+    gam = gam_sub
+    if np.any(D22):
+        Ak, Bk, Ck, Dk = _mats(K0)
+        M = np.linalg.inv(np.eye(n) + Dk @ D22)  # u = (I + K0 D22)^-1 K0 y
+        K0 = control.ss(Ak - Bk @ D22 @ M @ Ck, Bk - Bk @ D22 @ M @ Dk, M @ Ck, M @ Dk)
+    Ak, Bk, Ck, Dk = _mats(K0)
+    return control.ss(Ak, Bk / s_e, Ck, Dk / s_e), float(gam)
+
+
+def _scaled_plant(Gc: control.StateSpace, n: int, gamma: float, beta: float,
+                  dscale: DScale) -> control.StateSpace:
+    """The D-K scaling ``diag(d I, I / beta, I) Gc diag(gamma / d I, I, I)``.
+
+    Outputs ``[q; z; e]`` and inputs ``[p; d; u_c]`` of the generalized plant.
+    """
+    d = dscale.system()
+    di = dscale.system(inverse=True)
+    left = control.append(*([d] * n), control.ss([], [], [], np.eye(2 * n) / beta),
+                          control.ss([], [], [], np.eye(n)))
+    right = control.append(*([di * gamma] * n), control.ss([], [], [], np.eye(3 * n)))
+    return control.ss(left * Gc * right)
+
+
+def _frequency_scale(sys: control.StateSpace, w0: float) -> control.StateSpace:
+    """``G(s w0)``: the same H-infinity norm, poles divided by ``w0``."""
+    A, B, C, D = _mats(sys)
+    return control.ss(A / w0, B / np.sqrt(w0), C / np.sqrt(w0), D)
+
+
+@dataclass(frozen=True)
+class SynthesisResult:
+    """Outcome of :func:`synthesize`.
+
+    Attributes
+    ----------
+    controller : control.StateSpace
+        ``C_new`` (the reduced controller when the reduction was kept).
+    controller_full : control.StateSpace
+        The best D-K controller before reduction.
+    iterations : list of dict
+        Per iteration: ``iteration``, ``j_wc_upper``, ``alpha`` (H-infinity level of the
+        scaled problem), ``beta``, ``dscale``, ``order``, ``seconds``, ``message``.
+    certificate : Certificate
+        Of ``controller``.
+    certificate_exp : Certificate
+        Of Cexp.
+    reduction : dict
+        ``full_order``, ``order``, ``j_wc_full``, ``j_wc_reduced``, ``kept``, ``reason``,
+        ``hankel_bound``.
+    seconds : float
+        Wall time.
+    problem : dict
+        :meth:`SynthesisProblem.to_dict`.
+    """
+
+    controller: control.StateSpace
+    controller_full: control.StateSpace
+    iterations: list
+    certificate: Certificate
+    certificate_exp: Certificate
+    reduction: dict
+    seconds: float = 0.0
+    problem: dict | None = None
+
+    @property
+    def improved(self) -> bool:
+        """``C_new`` is certified robustly stable and ``J_WC(C_new) < J_WC(Cexp)``."""
+        return bool(self.certificate.robustly_stable
+                    and self.certificate.j_wc_upper < self.certificate_exp.j_wc_upper)
+
+    def to_dict(self) -> dict:
+        """JSON-safe dictionary (without the controller matrices)."""
+        from rcrid_nodes.results import to_jsonable
+
+        return to_jsonable({
+            "certificate": self.certificate.to_dict(),
+            "certificate_exp": self.certificate_exp.to_dict(),
+            "iterations": self.iterations, "reduction": self.reduction,
+            "seconds": self.seconds, "problem": self.problem or {},
+            "improved": self.improved,
+        })
+
+
+def _dscale_step(problem: SynthesisProblem, K: control.StateSpace, beta: float,
+                 f: np.ndarray, order: int) -> tuple[DScale, float]:
+    """Mu upper bound of ``M_beta`` for ``K`` on ``f`` and its fitted D-scale."""
+    n = problem.n_axes
+    lft = uncertain_closed_loop(problem, K, f)
+    g = problem.gamma
+    M = np.concatenate([np.concatenate([g * lft.h11, g * lft.h12], 2),
+                        np.concatenate([lft.h21 / beta, lft.h22 / beta], 2)], 1)
+    ub, d = mu_upper(M, [(n, n), (2 * n, 2 * n)])
+    target = 1.0 / d[:, 1]  # d multiplies the performance rows: 1/d the uncertainty rows
+    weight = (ub / np.max(ub)) ** 4 + 1e-3
+    return fit_dscale(_omega(f, problem.dt), target, weight, order), float(np.max(ub))
+
+
+def synthesize(problem: SynthesisProblem, *, max_iterations: int = 8, order: int | None = None,
+               progress: Callable[[int, float, str], None] | None = None,
+               dscale_order: int = DSCALE_ORDER) -> SynthesisResult:
+    """D-K iteration for ``min_C J_WC(P, C)`` over the set (13), then order reduction.
+
+    Parameters
+    ----------
+    problem : SynthesisProblem
+        The set and the criterion.
+    max_iterations : int
+        D-K iterations at most (it stops earlier when ``J_WC`` falls by less than
+        :data:`STOP_RTOL`).
+    order : int, optional
+        Order of the reduced controller; default: the smallest order whose ``J_WC`` is
+        within :data:`REDUCTION_RTOL` of the full controller's.
+    progress : callable, optional
+        ``progress(iteration, j_wc_upper, message)`` after each iteration.
+    dscale_order : int
+        Order of the D-scale filters.
+
+    Returns
+    -------
+    SynthesisResult
+        The best controller found (Cexp itself when nothing better was found), with
+        certificates.
+
+    Raises
+    ------
+    SynthesisFailedError
+        Every H-infinity step failed.
+
+    Notes
+    -----
+    K-step: for the D-scale ``d`` and the level ``beta`` (the best ``J_WC`` so far),
+    ``min_K || diag(d, I / beta) Fl(G, K) diag(gamma / d, I) ||_inf`` on the bilinear
+    transform of :func:`generalized_plant` (``control.hinfsyn``); an H-infinity level
+    below 1 proves ``mu(M_beta) < 1`` on the whole axis, i.e. ``J_WC < beta``. D-step: the
+    mu upper bound of ``M_beta`` (:func:`rcrid_nodes.mu.mu_upper`, exact for the two full
+    blocks) gives the optimal scale per line, fitted by :func:`fit_dscale`.
+    """
+    t0 = time.perf_counter()
+    if not (isinstance(max_iterations, int) and max_iterations >= 1):
+        raise SynthesisInputError(f"synthesis: max_iterations must be a positive integer, got "
+                                  f"{max_iterations!r}")
+    n, dt = problem.n_axes, problem.dt
+    f = default_grid(dt, ITERATION_LINES)
+    G = generalized_plant(problem)
+    w0 = float(_omega(np.array([100.0]), dt)[0]) if 100.0 < 0.4 / dt else 1.0
+    Gc = _frequency_scale(bilinear_d2c(G), w0)
+    cexp_wc = j_wc(problem, problem.C_exp)
+    best_K, best_j = problem.C_exp, cexp_wc
+    K, beta = problem.C_exp, cexp_wc
+    iterations: list[dict] = []
+    failures = 0
+    for it in range(1, max_iterations + 1):
+        ti = time.perf_counter()
+        ds, mu_peak = _dscale_step(problem, K, beta, f, dscale_order if it > 1 else 0)
+        ds_c = DScale(tuple(z / w0 for z in ds.zeros), tuple(p / w0 for p in ds.poles),
+                      ds.gain)
+        try:
+            Kc, alpha = _hinfsyn(_scaled_plant(Gc, n, problem.gamma, beta, ds_c), n)
+            Kd = bilinear_c2d(_frequency_scale(Kc, 1.0 / w0), dt)
+            jw = j_wc(problem, Kd)
+            msg = (f"D-K {it}: D-scale order {ds.order}, mu(M_beta) of the previous C "
+                   f"{mu_peak:.4g}, H-inf level {alpha:.4g}, J_WC {jw:.6g} "
+                   f"(order {Kd.nstates})")
+        except (SynthesisFailedError, np.linalg.LinAlgError) as exc:
+            failures += 1
+            Kd, jw, alpha, msg = None, float("inf"), float("nan"), f"D-K {it}: {exc}"
+        iterations.append({"iteration": it, "j_wc_upper": jw, "alpha": alpha, "beta": beta,
+                           "mu_previous": mu_peak, "dscale": ds.to_dict(),
+                           "order": None if Kd is None else int(Kd.nstates),
+                           "seconds": time.perf_counter() - ti, "message": msg})
+        if progress is not None:
+            progress(it, jw, msg)
+        if Kd is None or not np.isfinite(jw):
+            if failures >= 2:
+                break
+            continue
+        improved = jw < best_j * (1.0 - STOP_RTOL)
+        if jw < best_j:
+            best_K, best_j = Kd, jw
+        K, beta = Kd, min(beta, jw)
+        if not improved and it > 1:
+            break
+    if best_K is problem.C_exp and failures == len(iterations):
+        raise SynthesisFailedError("synthesis: every H-infinity step failed: "
+                                   + "; ".join(i["message"] for i in iterations))
+    cert_exp = certify(problem, problem.C_exp)
+    cert_full = certify(problem, best_K)
+    controller, cert, reduction = _reduce(problem, best_K, cert_full, order)
+    return SynthesisResult(controller=controller, controller_full=best_K, iterations=iterations,
+                           certificate=cert, certificate_exp=cert_exp, reduction=reduction,
+                           seconds=time.perf_counter() - t0, problem=problem.to_dict())
+
+
+def _reduce(problem: SynthesisProblem, K: control.StateSpace, cert_full: Certificate,
+            order: int | None) -> tuple[control.StateSpace, Certificate, dict]:
+    """Balanced truncation of ``K`` (stable part; unstable poles kept), measured on J_WC."""
+    info = {"full_order": int(K.nstates), "order": int(K.nstates),
+            "j_wc_full": cert_full.j_wc_upper, "j_wc_reduced": cert_full.j_wc_upper,
+            "kept": False, "reason": "", "tried": []}
+    if K is problem.C_exp or K.nstates == 0:
+        info["reason"] = "no new controller"
+        return K, cert_full, info
+    candidates = _reduction_candidates(K, order)
+    target = cert_full.j_wc_upper * (1.0 + REDUCTION_RTOL)
+    for k, Kr in candidates:
+        jr = j_wc(problem, Kr)
+        info["tried"].append({"order": k, "j_wc_upper": jr})
+        if jr <= target:
+            cr = certify(problem, Kr)
+            if cr.robustly_stable and cr.j_wc_upper <= target:
+                info.update(order=k, j_wc_reduced=cr.j_wc_upper, kept=True,
+                            reason=f"J_WC within {REDUCTION_RTOL:.0%} of the full controller")
+                return Kr, cr, info
+    info["reason"] = (f"no reduced order kept J_WC within {REDUCTION_RTOL:.0%} with robust "
+                      "stability certified")
+    return K, cert_full, info
+
+
+def _reduction_candidates(K: control.StateSpace, order: int | None
+                          ) -> list[tuple[int, control.StateSpace]]:
+    """Balanced truncations of ``K`` at increasing orders (unstable part kept whole)."""
+    A, B, C, D = _mats(K)
+    # modal split: |z| < 1 - 1e-9 stable part, the rest (integrators) kept
+    As, T, ns = scipy.linalg.schur(A, output="real", sort=lambda x, y: np.hypot(x, y) < 1 - 1e-9)
+    ns = int(ns)
+    Bs_, Cs_ = T.T @ B, C @ T
+    # decouple: solve A11 X - X A22 + A12 = 0 to block-diagonalize
+    A11, A12, A22 = As[:ns, :ns], As[:ns, ns:], As[ns:, ns:]
+    X = scipy.linalg.solve_sylvester(A11, -A22, -A12) if ns < A.shape[0] else np.zeros((ns, 0))
+    # x1 = z1 + X z2  ->  stable z1 dynamics A11, unstable A22
+    B1 = Bs_[:ns] - X @ Bs_[ns:]
+    C1, C2 = Cs_[:, :ns], Cs_[:, :ns] @ X + Cs_[:, ns:]
+    stable = control.ss(A11, B1, C1, np.zeros_like(D), K.dt)
+    unstable = control.ss(A22, Bs_[ns:], C2, D, K.dt)
+    orders = [order - unstable.nstates] if order is not None else list(range(2, ns, 2))
+    out = []
+    for k in orders:
+        if k < 0 or k >= ns:
+            continue
+        red, _, _ = balanced_truncation(stable, order=k)
+        Kr = control.ss(control.parallel(red, unstable))
+        out.append((int(Kr.nstates), Kr))
+    return out
+
+
+def save_synthesis(result: SynthesisResult, path: str | Path, source: str = "") -> None:
+    """Write ``controller.json``: the controller file format plus a ``"synthesis"`` object.
+
+    :func:`rcrid_nodes.controller.load_controller` reads it (``rcrid experiment
+    --controller controller.json``); ``"synthesis"`` holds the certificates of ``C_new``
+    and Cexp, the iterations, the reduction and the source results folder.
+    """
+    from rcrid_nodes.controller import controller_to_dict
+
+    d = controller_to_dict(result.controller, name="C_new")
+    d["synthesis"] = {**result.to_dict(), "source": source or (result.problem or {}).get(
+        "source", "")}
+    Path(path).write_text(json.dumps(d, indent=1) + "\n")
