@@ -24,6 +24,7 @@ VERBS: dict[str, str] = {
     "report": "report",
     "table1": "table1",
     "demo": "demo",
+    "synthesize": "synthesize",
 }
 
 
