@@ -119,24 +119,31 @@ def test_two_rounds_on_real_data(short_set, tmp_path: Path) -> None:
 
     Round 1 identifies around Cexp and synthesizes C_1 (one D-K iteration, reduced);
     round 2 runs C_1 (the experiment's controller: the set is built around the factors of
-    a high-order synthesized controller), identifies and synthesizes C_2. The table
-    carries the identification's, the measurement's and the certificate's numbers; the
-    measured and the true J(Po, C_1) lie below the J_WC round 1 certified for C_1.
+    a high-order synthesized controller), identifies, and keeps C_1 as its design (so
+    the round's certificate of C_1 must agree with the identification's own J_WC of its
+    experimental controller: two independent computations). The table carries the
+    identification's, the measurement's and the certificate's numbers; the measured and
+    the true J(Po, C_1) lie below the J_WC round 1 certified for C_1.
     """
     import argparse
 
     from rcrid_nodes.cli.iterate import _synthesis_design
-    from rcrid_nodes.controller import load_controller
+    from rcrid_nodes.controller import load_controller, save_controller
     from rcrid_nodes.performance import criterion
+    from rcrid_nodes.synthesis import certify
     from sim_plant.model import true_plant
 
-    design = _synthesis_design(argparse.Namespace(max_iterations=1, order=None))
+    def keep(problem, path):  # round 2: keep the experimental controller, certified anew
+        save_controller(problem.C_exp, path, name="C_1 kept")
+        return certify(problem, problem.C_exp).to_dict()
+
+    designs = [_synthesis_design(argparse.Namespace(max_iterations=1, order=None)), keep]
     plan = lean_plan()
     rows, name, record, controllers = [], "Cexp", short_set.record, []
     for k in (1, 2):
         rdir = tmp_path / f"round-{k}"
         rdir.mkdir()
-        row, cfile = identify_and_design(k, record, name, rdir, design=design, plots=False)
+        row, cfile = identify_and_design(k, record, name, rdir, design=designs[k - 1], plots=False)
         rows.append(row)
         name = f"C_{k}"
         controllers.append(load_controller(cfile))
@@ -154,6 +161,8 @@ def test_two_rounds_on_real_data(short_set, tmp_path: Path) -> None:
         j_true = criterion(true_plant(cond), controllers[0], short_set.weights).value
         assert j_true <= r1.j_wc_upper, (cond, j_true, r1)
     assert r2.measured_lower <= r1.j_wc_upper, (r2, r1)
+    # certify (LFT for any C) and the pipeline's J_WC (eq. (16)) agree for the set's own C
+    assert abs(r2.j_wc_upper - r2.j_wc_experimental) <= 1e-3 * r2.j_wc_experimental, r2
     paths = write_table(rows, tmp_path)
     doc = json.loads(paths["json"].read_text())
     assert [d["j_wc_upper"] for d in doc["rounds"]] == [r1.j_wc_upper, r2.j_wc_upper]
