@@ -51,6 +51,7 @@ from rcrid_nodes.performance import default_grid, hinf_bound, peak_search
 __all__ = [
     "Certificate",
     "DScale",
+    "HinfProblem",
     "NotCertifiedError",
     "SynthesisError",
     "SynthesisFailedError",
@@ -63,6 +64,7 @@ __all__ = [
     "certify",
     "fit_dscale",
     "generalized_plant",
+    "hinf_problem",
     "hinf_enclosure",
     "j_wc",
     "lower_lft",
@@ -722,18 +724,87 @@ def fit_dscale(omega: np.ndarray, target: np.ndarray, weight: np.ndarray, order:
                   float(np.exp(x[0])))
 
 
-def _hinfsyn(P: control.StateSpace, n: int, gamma0: float = 20.0
-             ) -> tuple[control.StateSpace, float]:
-    """H-infinity synthesis (SLICOT ``SB10AD``): the controller and its level.
+@dataclass(frozen=True)
+class HinfProblem:
+    """A scaled generalized plant ready for continuous H-infinity synthesis.
 
-    The measurements are scaled to unit feedthrough, the realization balanced (``TB01ID``),
-    the level found by bisection from ``gamma0`` and the central controller taken
-    :data:`SUBOPTIMAL` above it; a feedthrough ``D22`` is handled by the loop shift
-    ``K = (I + K0 D22)^-1 K0``.
+    Attributes
+    ----------
+    plant : control.StateSpace
+        Continuous plant (inputs ``[p; d; u_c]``, outputs ``[q; z; e']``): the bilinear
+        transform of the D-scaled :func:`generalized_plant`, frequency-scaled by ``w0``,
+        the measurements ``e' = e / s_e`` in units of their feedthrough from ``d``, the
+        realization balanced (SLICOT ``TB01ID``) and ``D22`` set to zero.
+    n : int
+        Measurements and controls.
+    D22 : numpy.ndarray
+        The feedthrough removed (handled by the loop shift of :meth:`controller`).
+    s_e : float
+        Measurement scale.
+    w0 : float
+        Frequency scale of the bilinear plane.
+    dt : float
+        Sample time of the discrete controller.
     """
-    from slycot import sb10ad, tb01id
 
-    A, B, C, D = (m.copy() for m in _mats(P))
+    plant: control.StateSpace
+    n: int
+    D22: np.ndarray
+    s_e: float
+    w0: float
+    dt: float
+
+    def controller(self, K0: control.StateSpace) -> control.StateSpace:
+        """The discrete controller (input ``e``) of a controller ``K0`` designed for :attr:`plant`.
+
+        ``K = (I + K0 D22)^-1 K0`` (loop shift), ``1 / s_e`` on its input, the frequency
+        scale undone and the inverse bilinear transform.
+        """
+        n = self.n
+        Ak, Bk, Ck, Dk = _mats(K0)
+        M = np.linalg.inv(np.eye(n) + Dk @ self.D22)  # u = (I + K0 D22)^-1 K0 y
+        K = control.ss(Ak - Bk @ self.D22 @ M @ Ck, Bk - Bk @ self.D22 @ M @ Dk, M @ Ck, M @ Dk)
+        Ak, Bk, Ck, Dk = _mats(K)
+        K = control.ss(Ak, Bk / self.s_e, Ck, Dk / self.s_e)
+        return bilinear_c2d(_frequency_scale(K, 1.0 / self.w0), self.dt)
+
+
+def _bilinear_scale(dt: float) -> float:
+    """Frequency scale ``w0 = tan(pi 100 Hz dt)``: 100 Hz at ``s = j`` (1 if above Nyquist)."""
+    return float(_omega(np.array([100.0]), dt)[0]) if 100.0 < 0.4 / dt else 1.0
+
+
+def hinf_problem(problem: SynthesisProblem, beta: float, dscale: DScale | None = None,
+                 Gc: control.StateSpace | None = None) -> HinfProblem:
+    """The H-infinity problem of the K-step for the level ``beta`` and a D-scale.
+
+    Parameters
+    ----------
+    problem : SynthesisProblem
+        The set.
+    beta : float
+        Performance level: the ``z`` outputs are divided by it.
+    dscale : DScale, optional
+        D-scale in the bilinear plane at unit frequency scale (default 1).
+    Gc : control.StateSpace, optional
+        The frequency-scaled bilinear transform of :func:`generalized_plant` (reused
+        between iterations).
+
+    Returns
+    -------
+    HinfProblem
+        An H-infinity level below 1 for :attr:`HinfProblem.plant` proves ``J_WC < beta``
+        with that controller (``mu(M_beta) < 1`` on the whole axis).
+    """
+    from slycot import tb01id
+
+    n, dt = problem.n_axes, problem.dt
+    w0 = _bilinear_scale(dt)
+    if Gc is None:
+        Gc = _frequency_scale(bilinear_d2c(generalized_plant(problem)), w0)
+    ds = dscale or DScale((), (), 1.0)
+    ds = DScale(tuple(z / w0 for z in ds.zeros), tuple(p / w0 for p in ds.poles), ds.gain)
+    A, B, C, D = (m.copy() for m in _mats(_scaled_plant(Gc, n, problem.gamma, beta, ds)))
     # measurements in units of their noise feedthrough (e = V2 d2 - y is ~1e-6 m)
     s_e = float(np.linalg.svd(D[-n:, :-n], compute_uv=False)[0])
     C[-n:] /= s_e
@@ -742,27 +813,31 @@ def _hinfsyn(P: control.StateSpace, n: int, gamma0: float = 20.0
     # tests fail on the raw realization (entries from 1e-9 to 1e8)
     _, A, B, C, _ = tb01id(A.shape[0], B.shape[1], C.shape[0], 0.0, A, B, C, job="A")
     D22 = D[-n:, -n:].copy()
-    D0 = D.copy()
-    D0[-n:, -n:] = 0.0
+    D[-n:, -n:] = 0.0
+    return HinfProblem(control.ss(A, B, C, D), n, D22, s_e, w0, dt)
+
+
+def _hinfsyn(hp: HinfProblem, gamma0: float = 20.0) -> tuple[control.StateSpace, float]:
+    """H-infinity synthesis (SLICOT ``SB10AD``): the discrete controller and its level.
+
+    The level is found by bisection from ``gamma0`` (python-control's ``hinfsyn`` also
+    scans: minutes) and the central controller taken :data:`SUBOPTIMAL` above it (better
+    conditioned than the optimal one).
+    """
+    from slycot import sb10ad
+
+    A, B, C, D = _mats(hp.plant)
     N, m, p = A.shape[0], B.shape[1], C.shape[0]
+    n = hp.n
     try:
-        # bisection for the optimal level (python-control's hinfsyn also scans: minutes),
-        # then the central controller a little above it (better conditioned)
-        gam = sb10ad(N, m, p, n, n, gamma0, A, B, C, D0, job=1, gtol=1e-3)[0]
+        gam = sb10ad(N, m, p, n, n, gamma0, A, B, C, D, job=1, gtol=1e-3)[0]
         gam_sub = float(gam) * (1.0 + SUBOPTIMAL)
-        out = sb10ad(N, m, p, n, n, gam_sub, A, B, C, D0, job=4)
+        out = sb10ad(N, m, p, n, n, gam_sub, A, B, C, D, job=4)
     except Exception as exc:  # noqa: BLE001 - slycot raises several types
         text = " ".join(str(exc).split())
         raise SynthesisFailedError(f"synthesis: the H-infinity step failed ({type(exc).__name__}"
                                    f": {text[:160]})") from None
-    K0 = control.ss(*out[1:5])
-    gam = gam_sub
-    if np.any(D22):
-        Ak, Bk, Ck, Dk = _mats(K0)
-        M = np.linalg.inv(np.eye(n) + Dk @ D22)  # u = (I + K0 D22)^-1 K0 y
-        K0 = control.ss(Ak - Bk @ D22 @ M @ Ck, Bk - Bk @ D22 @ M @ Dk, M @ Ck, M @ Dk)
-    Ak, Bk, Ck, Dk = _mats(K0)
-    return control.ss(Ak, Bk / s_e, Ck, Dk / s_e), float(gam)
+    return hp.controller(control.ss(*out[1:5])), gam_sub
 
 
 def _scaled_plant(Gc: control.StateSpace, n: int, gamma: float, beta: float,
@@ -897,11 +972,10 @@ def synthesize(problem: SynthesisProblem, *, max_iterations: int = 8, order: int
     if not (isinstance(max_iterations, int) and max_iterations >= 1):
         raise SynthesisInputError(f"synthesis: max_iterations must be a positive integer, got "
                                   f"{max_iterations!r}")
-    n, dt = problem.n_axes, problem.dt
+    dt = problem.dt
     f = default_grid(dt, ITERATION_LINES)
     G = generalized_plant(problem)
-    w0 = float(_omega(np.array([100.0]), dt)[0]) if 100.0 < 0.4 / dt else 1.0
-    Gc = _frequency_scale(bilinear_d2c(G), w0)
+    Gc = _frequency_scale(bilinear_d2c(G), _bilinear_scale(dt))
     cexp_wc = j_wc(problem, problem.C_exp)
     best_K, best_j = problem.C_exp, cexp_wc
     K, beta = problem.C_exp, cexp_wc
@@ -910,11 +984,8 @@ def synthesize(problem: SynthesisProblem, *, max_iterations: int = 8, order: int
     for it in range(1, max_iterations + 1):
         ti = time.perf_counter()
         ds, mu_peak = _dscale_step(problem, K, beta, f, dscale_order if it > 1 else 0)
-        ds_c = DScale(tuple(z / w0 for z in ds.zeros), tuple(p / w0 for p in ds.poles),
-                      ds.gain)
         try:
-            Kc, alpha = _hinfsyn(_scaled_plant(Gc, n, problem.gamma, beta, ds_c), n)
-            Kd = bilinear_c2d(_frequency_scale(Kc, 1.0 / w0), dt)
+            Kd, alpha = _hinfsyn(hinf_problem(problem, beta, ds, Gc))
             jw = j_wc(problem, Kd)
             msg = (f"D-K {it}: D-scale order {ds.order}, mu(M_beta) of the previous C "
                    f"{mu_peak:.4g}, H-inf level {alpha:.4g}, J_WC {jw:.6g} "
