@@ -73,17 +73,17 @@ def main() -> None:
         res = synthesize(problem)
         t_rcrid = time.perf_counter() - t0
         exp, new = res.certificate_exp, res.certificate
+        print(f"gamma = {problem.gamma:.6g}; J_WC(Cexp) = {exp.j_wc_upper:.6g} "
+              f"[mu lower {exp.j_wc_lower:.6g}], Cexp order {exp.order}")
+        print(f"{'method':34s} {'J_WC upper':>11s} {'J_WC lower':>11s} {'RS margin':>10s} "
+              f"{'order':>6s} {'time [s]':>9s}")
+        print(f"{'rcrid D-K (' + str(len(res.iterations)) + ' it.) + reduction':34s} "
+              f"{new.j_wc_upper:11.6g} {new.j_wc_lower:11.6g} {new.rs_margin:10.4g} "
+              f"{new.order:6d} {t_rcrid:9.1f}")
+        red = res.reduction
+        print(f"{'  rcrid before reduction':34s} {red['j_wc_full']:11.6g} {'':11s} {'':10s} "
+              f"{red['full_order']:6d}", flush=True)
         dk = _dkpy_row(problem, exp.j_wc_upper)
-    print(f"gamma = {problem.gamma:.6g}; J_WC(Cexp) = {exp.j_wc_upper:.6g} "
-          f"[mu lower {exp.j_wc_lower:.6g}], Cexp order {exp.order}")
-    print(f"{'method':34s} {'J_WC upper':>11s} {'J_WC lower':>11s} {'RS margin':>10s} "
-          f"{'order':>6s} {'time [s]':>9s}")
-    print(f"{'rcrid D-K (' + str(len(res.iterations)) + ' it.) + reduction':34s} "
-          f"{new.j_wc_upper:11.6g} {new.j_wc_lower:11.6g} {new.rs_margin:10.4g} "
-          f"{new.order:6d} {t_rcrid:9.1f}")
-    red = res.reduction
-    print(f"{'  rcrid before reduction':34s} {red['j_wc_full']:11.6g} {'':11s} {'':10s} "
-          f"{red['full_order']:6d}")
     best = new.j_wc_upper
     if dk.get("status") == "ok":
         c = dk["cert"]
