@@ -89,3 +89,24 @@ def test_cross_validation_flags_unresolved_resonances_and_passes_resolved_ones()
         cv = cross_validate(th, X, np.ones(f.size), 4, noise_rms=None)
         err = np.abs(cv.values[:, 0] - X).max() / np.abs(X).max()
         assert (err < 1e-3) == resolved, (spacing, err)
+
+
+def test_batched_helpers_equal_their_reference_definitions():
+    # the closed forms used for speed (issue 12) against numpy's general routines
+    from rcrid_nodes.interline import _least_squares, _vander, _weighted_powers
+
+    rng = np.random.default_rng(3)
+    t = rng.uniform(-1.0, 1.0, (50, 7))
+    np.testing.assert_allclose(_vander(t, 4), t[..., None] ** np.arange(5), rtol=4e-16, atol=0)
+    coef = rng.normal(size=(50, 1, 3)) + 1j * rng.normal(size=(50, 1, 3))
+    P = _vander(t, 3)[..., 1:]
+    np.testing.assert_allclose(_weighted_powers(P, coef), np.einsum("mkl,mxl->mk", P, coef),
+                               rtol=1e-14)
+    y = rng.normal(size=(60, 32)) + 1j * rng.normal(size=(60, 32))
+    for k in (1, 2, 3):
+        A = rng.normal(size=(60, 32, k)) + 1j * rng.normal(size=(60, 32, k))
+        A[0] = 0.0  # all columns zero: the pseudo-inverse gives 0
+        if k >= 2:
+            A[1, :, 1] = (2.0 - 1.0j) * A[1, :, 0]  # rank one: the minimum-norm solution
+        ref = (np.linalg.pinv(A) @ y[..., None])[..., 0]
+        np.testing.assert_allclose(_least_squares(A, y), ref, rtol=1e-12, atol=1e-14)

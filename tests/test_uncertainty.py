@@ -113,3 +113,20 @@ def test_records_of_one_condition_are_pooled_and_lines_only_mode_still_works():
     assert only.gamma == only.gamma_lines and not only.guaranteed
     with pytest.raises(ValueError, match="half_window"):
         InterlineOptions(half_window=1)
+
+
+def test_fast_sigma_max_and_covariance_combination_equal_svd_and_einsum():
+    # closed forms used for speed (issue 12) against their definitions
+    from rcrid_nodes.uncertainty import _combine_cov, _sigma_max
+
+    rng = np.random.default_rng(5)
+    for shape in ((200, 2, 2), (200, 1, 3), (200, 3, 1), (200, 2, 4), (200, 4, 2), (50, 3, 3)):
+        X = rng.normal(size=shape) + 1j * rng.normal(size=shape)
+        X[0] *= 1e-9  # scale-free
+        X[1, ..., 0] = 0.0  # rank deficient
+        np.testing.assert_allclose(_sigma_max(X), np.linalg.svd(X, compute_uv=False)[:, 0],
+                                   rtol=1e-14)
+    c2 = rng.uniform(size=(30, 5, 8))
+    cov = rng.normal(size=(30, 8, 4, 4)) + 1j * rng.normal(size=(30, 8, 4, 4))
+    np.testing.assert_allclose(_combine_cov(c2, cov), np.einsum("mkw,mwab->mkab", c2, cov),
+                               rtol=1e-13, atol=1e-15)

@@ -117,9 +117,9 @@ class LocalModels:
         dn, dd = self.num.shape[1] - 1, self.den.shape[1]
         powers = _vander(tt, max(dn, dd))  # the same powers for numerator and denominator
         Vt = np.ascontiguousarray(powers[..., : dn + 1])
-        dt = 1.0 + np.einsum("mkl,ml->mk", powers[..., 1 : dd + 1], self.den)
+        dt = 1.0 + _weighted_powers(powers[..., 1 : dd + 1], self.den[:, None, :])
         c = (Vt @ self.gain) / dt[..., None]
-        return np.einsum("mkw,mwq->mkq", c, self.data[self.windows]), c
+        return c @ self.data[self.windows], c
 
     def select(self, rows: np.ndarray) -> LocalModels:
         """The models of some windows."""
@@ -180,7 +180,66 @@ def _roots(b: np.ndarray) -> np.ndarray:
 
 
 def _vander(t: np.ndarray, deg: int) -> np.ndarray:
-    return t[..., None] ** np.arange(deg + 1)
+    """Powers ``t^0 .. t^deg`` along a new last axis (repeated products, not ``pow``)."""
+    out = np.empty(t.shape + (deg + 1,), dtype=np.result_type(t, float))
+    out[..., 0] = 1.0
+    if deg >= 1:
+        out[..., 1] = t
+    for k in range(2, deg + 1):
+        np.multiply(out[..., k - 1], t, out=out[..., k])
+    return out
+
+
+def _least_squares(A: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Minimum-norm least-squares solutions ``pinv(A_i) y_i`` of a stack ``(m, N, k)``.
+
+    One or two columns (the local denominators' degrees) by Gram-Schmidt in closed form
+    (a QR factorisation, as accurate as the SVD up to a few roundings times the column
+    condition number); for a rank-deficient stack (zero or parallel columns) the
+    minimum-norm solution, as the pseudo-inverse gives. More columns go to
+    ``numpy.linalg.pinv``.
+    """
+    k = A.shape[-1]
+    if k > 2:
+        return (np.linalg.pinv(A) @ y[..., None])[..., 0]
+
+    def dot(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.sum(np.conj(u) * v, axis=-1)
+
+    def sq(u: np.ndarray) -> np.ndarray:
+        return np.sum(u.real**2 + u.imag**2, axis=-1)
+
+    a1 = A[..., 0]
+    n1 = sq(a1)
+    safe1 = np.where(n1 > 0, n1, 1.0)
+    c1 = np.where(n1 > 0, dot(a1, y) / safe1, 0.0)
+    if k == 1:
+        return c1[..., None]
+    a2 = A[..., 1]
+    r12 = np.where(n1 > 0, dot(a1, a2) / safe1, 0.0)  # a2 = r12 a1 + a2p, a2p orthogonal to a1
+    a2p = a2 - r12[..., None] * a1
+    n2 = sq(a2p)
+    # rank one (the second column a multiple of the first, or zero): pseudo-inverse cut-off
+    full = n2 > (1e-15 ** 2) * np.maximum(n1, sq(a2))
+    y1 = y - c1[..., None] * a1  # modified Gram-Schmidt: project y before the second column
+    b2 = np.where(full, dot(a2p, y1) / np.where(full, n2, 1.0), 0.0)
+    b1 = c1 - r12 * b2
+    # rank one: A = a1 [1, r12], the minimum-norm solution c1 [1, conj(r12)] / (1 + |r12|^2)
+    s = c1 / (1.0 + (r12.real**2 + r12.imag**2))
+    b1 = np.where(full, b1, s)
+    b2 = np.where(full, b2, np.conj(r12) * s)
+    return np.stack([b1, b2], axis=-1)
+
+
+def _weighted_powers(powers: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """``sum_l powers[..., l] coef[..., l]`` (few terms: explicit sums, no einsum call)."""
+    if powers.shape[-1] == 0:
+        return np.zeros(np.broadcast_shapes(powers.shape[:-1], coef.shape[:-1]),
+                        np.result_type(powers, coef))
+    acc = powers[..., 0] * coef[..., 0]
+    for k in range(1, powers.shape[-1]):
+        acc = acc + powers[..., k] * coef[..., k]
+    return acc
 
 
 def local_rational_fit(
@@ -253,12 +312,12 @@ def local_rational_fit(
         A = project((T[..., :, None] * wx[..., None, :]).reshape(m, W, deg_den * q))
         A = A.reshape(m, W, deg_den, q).transpose(0, 3, 1, 2).reshape(m, q * W, deg_den)
         rhs = -project(wx).transpose(0, 2, 1).reshape(m, q * W, 1)
-        b = (np.linalg.pinv(A) @ rhs)[..., 0]
-        d = 1.0 + np.einsum("mwl,ml->mw", T, b)
+        b = _least_squares(A, rhs[..., 0])
+        d = 1.0 + _weighted_powers(T, b[:, None, :])
         sk = 1.0 / np.maximum(np.abs(d), 1e-12)
     w = w0 * sk
     pinv = np.linalg.pinv(w[..., None] * V)  # (m, dn + 1, W)
-    d_lines = 1.0 + np.einsum("mwl,ml->mw", T, b)  # (m, W)
+    d_lines = 1.0 + _weighted_powers(T, b[:, None, :])  # (m, W)
     gain = pinv * (w * d_lines)[:, None, :]  # num = gain @ x
     num = gain @ x  # (m, dn + 1, q)
     resid = w[..., None] * (d_lines[..., None] * x - V @ num)  # weighted (noise units)

@@ -491,9 +491,45 @@ def _unvec(x: np.ndarray, ny: int, nu: int) -> np.ndarray:
     return np.swapaxes(x.reshape(x.shape[:-1] + (nu, ny)), -1, -2)
 
 
+def _sigma_max(X: np.ndarray) -> np.ndarray:
+    """``sigma_max`` of every matrix of a stack ``(..., p, m)`` (an estimate, not a bound).
+
+    With one row or column it is the vector norm, with two the largest eigenvalue of the
+    2 x 2 Gram matrix in closed form (a few roundings from the SVD's value, every term
+    non-negative); larger blocks go to the batched SVD.
+    """
+    X = np.asarray(X)
+    p, m = X.shape[-2:]
+    if min(p, m) == 0:
+        return np.zeros(X.shape[:-2])
+    if min(p, m) > 2:
+        return np.linalg.svd(X, compute_uv=False)[..., 0]
+    cols = X if p >= m else np.swapaxes(X, -1, -2)  # (..., long, short)
+    sq = cols.real**2 + cols.imag**2
+    if cols.shape[-1] == 1:
+        return np.sqrt(np.sum(sq[..., 0], axis=-1))
+    a, d = np.sum(sq[..., 0], axis=-1), np.sum(sq[..., 1], axis=-1)
+    b = np.sum(np.conj(cols[..., 0]) * cols[..., 1], axis=-1)
+    half = 0.5 * (a - d)
+    return np.sqrt(0.5 * (a + d) + np.sqrt(half * half + (b.real**2 + b.imag**2)))
+
+
 def _sigma_vec(x: np.ndarray, ny: int, nu: int) -> np.ndarray:
     """``sigma_max`` of every ``vec(Du)`` in ``x`` (``(..., ny nu)`` -> ``(...)``)."""
-    return np.linalg.svd(_unvec(x, ny, nu), compute_uv=False)[..., 0]
+    return _sigma_max(_unvec(x, ny, nu))
+
+
+def _combine_cov(c2: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """``sum_w c2[m, k, w] cov[m, w]``: covariances ``(m, k, q, q)`` of linear combinations.
+
+    ``c2`` ``(m, k, W)`` are the squared magnitudes of the combination weights (real),
+    ``cov`` ``(m, W, q, q)`` the lines' covariances; one real batched matrix product on
+    the real and imaginary parts side by side.
+    """
+    m, W, q = cov.shape[0], cov.shape[1], cov.shape[2]
+    parts = np.ascontiguousarray(cov, complex).reshape(m, W, q * q).view(float)
+    out = np.ascontiguousarray(c2, float) @ parts  # (m, k, 2 q q)
+    return out.view(complex).reshape(m, c2.shape[1], q, q)
 
 
 def _bands(f: np.ndarray, flagged: np.ndarray, R: int) -> tuple[tuple[float, float], ...]:
@@ -609,9 +645,9 @@ def _condition_bound(
     cv = cross_validate(th_a, X_a, w_a, R, **fit_opts)
     real = slice(off, off + nf)
     pred = _unvec(cv.values[real, 0], ny, nu)
-    err = np.linalg.svd(Du - pred, compute_uv=False)[:, 0]
-    cov_err = covs + np.einsum("nw,nwab->nab", np.abs(cv.weights[real, 0]) ** 2,
-                               cov_a[cv.windows[real]])
+    err = _sigma_max(Du - pred)
+    cov_err = covs + _combine_cov(np.abs(cv.weights[real, 0][:, None, :]) ** 2,
+                                  cov_a[cv.windows[real]])[:, 0]
     r_test = radius_of(cov_err, opt.cv_level)
     r_allow = radius_of(cov_err, level)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -649,10 +685,9 @@ def _condition_bound(
     targets = np.concatenate(all_t, axis=1)
     values, weights_f = fit.models.evaluate(targets)
     vals = _unvec(values, ny, nu).reshape(-1, ny, nu)
-    cov_f = np.einsum("mkw,mwab->mkab", np.abs(weights_f) ** 2, cov_a[windows]).reshape(
-        -1, ny * nu, ny * nu)
+    cov_f = _combine_cov(np.abs(weights_f) ** 2, cov_a[windows]).reshape(-1, ny * nu, ny * nu)
     r_f = radius_of(cov_f, level)
-    s_f = np.linalg.svd(vals, compute_uv=False)[:, 0]
+    s_f = _sigma_max(vals)
     upper_f = s_f + r_f + np.repeat(allow, targets.shape[1])
     f_f = targets.ravel() / (2.0 * np.pi * sample_time)
     gc = max(gl, float(np.max(upper_f)))
