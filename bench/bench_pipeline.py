@@ -11,11 +11,19 @@ into an object and the values are copied out; read_bag collects the raw bytes pe
 and decodes each topic with one structured-dtype numpy pass.
 
 Bag -> results (issue 12, item 6: below 3 s for the default plan): what ``rcrid analyze BAG
--o OUT`` does (``read_bag(planned_reference=True)``, ``identify``, ``Results.save``), each
-in a fresh interpreter (imports counted), with the pipeline's stage breakdown. The same is
-run on the code before the speed-up (:data:`BASE_REV`, extracted with ``git archive``) in
-the same run, interleaved, best of :data:`REPEATS` each; the two results are checked equal
-(every summary number and array to 1e-12).
+-o OUT --no-plots`` does, each run in a fresh interpreter. What it includes (the definition
+of the row): from the first rcrid import to ``results.json`` and ``results.npz`` on disk,
+i.e. ``imports`` (``rcrid_nodes.bag``, ``rcrid_nodes.pipeline`` and what they pull in;
+python-control, and with it scipy.signal and matplotlib.pyplot, is imported lazily by the
+first step that needs it and so counts in that step) + ``read`` (``read_bag(...,
+planned_reference=True)``) + ``identify`` (the pipeline, stage breakdown from
+``summary["timings"]``) + ``save`` (``Results.save(plots=False)``: results.json,
+results.npz, summary.txt). Not included: the bare interpreter start-up (``process`` shows
+the whole interpreter's wall time beside it) and the plots, a separate stage timed on its
+own (``plots``: ``Results.save(plots=True)`` minus the same save without them).
+The same is run on the code of each of :data:`BASE_REVS` (extracted with ``git archive``)
+in the same run, interleaved, best of :data:`REPEATS` each; every baseline's results are
+checked equal to the current ones (every summary number and array to 1e-12).
 """
 
 from __future__ import annotations
@@ -31,8 +39,10 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-#: The code before the bag -> results speed-up of issue 12 (the baseline of the ratio).
-BASE_REV = "f32a93e"
+#: Baselines of the ratio: the code before the bag -> results speed-up of issue 12, and
+#: main before the second round (gamma by closed forms, the performance search without
+#: attaining perturbations).
+BASE_REVS = {"issue-12 start": "f32a93e", "main ee9a721": "ee9a721"}
 #: Interleaved runs per code version (the best counts: 2 shared cores).
 REPEATS = 2
 #: Issue 12 target for bag -> results, default plan [s].
@@ -132,14 +142,14 @@ def reading_rows(bag: Path) -> None:
     print(f"speed-up {rate_fast / rate_rb:.1f}x (target >= 4x); arrays equal bit for bit")
 
 
-def _base_checkout(dest: Path) -> Path | None:
-    """The packages of :data:`BASE_REV` extracted into ``dest`` (``None`` without git)."""
+def _base_checkout(rev: str, dest: Path) -> Path | None:
+    """The packages of ``rev`` extracted into ``dest`` (``None`` without git)."""
     try:
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", BASE_REV, "rcrid_nodes",
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "rcrid_nodes",
                                   "sim_plant"], check=True, capture_output=True).stdout
         subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True)
     except (OSError, subprocess.CalledProcessError) as exc:
-        print(f"(no baseline: cannot extract {BASE_REV}: {exc})")
+        print(f"(no baseline: cannot extract {rev}: {exc})")
         return None
     return dest
 
@@ -178,19 +188,23 @@ def _same_results(a: Path, b: Path) -> str:
 
 
 def results_rows(bag: Path) -> None:
-    """Bag -> results for the default plan: before (BASE_REV) and now, same run."""
+    """Bag -> results for the default plan: the baselines (BASE_REVS) and now, same run."""
     with tempfile.TemporaryDirectory(prefix="rcrid-bench-code-") as tmp:
         tmp = Path(tmp)
-        (tmp / "base").mkdir()
-        base = _base_checkout(tmp / "base")
-        versions = {"now": ROOT} | ({f"before ({BASE_REV})": base} if base else {})
+        versions: dict[str, Path] = {"now": ROOT}
+        for j, (label, rev) in enumerate(BASE_REVS.items()):
+            (tmp / f"base{j}").mkdir()
+            code = _base_checkout(rev, tmp / f"base{j}")
+            if code is not None:
+                versions[label] = code
+        tags = {name: f"v{j}" for j, name in enumerate(versions)}
         runs: dict[str, list[dict]] = {k: [] for k in versions}
-        for i in range(REPEATS):  # interleaved, so drifting load hits both
+        for i in range(REPEATS):  # interleaved, so drifting load hits all
             for name, code in versions.items():
-                runs[name].append(_run_driver(code, bag, tmp / f"{name[:3]}{i}"))
+                runs[name].append(_run_driver(code, bag, tmp / f"{tags[name]}-{i}"))
         best = {k: min(v, key=lambda d: d["bag_to_results"]) for k, v in runs.items()}
-        same = (_same_results(tmp / "bef0" / "noplots", tmp / "now0" / "noplots")
-                if base else "")
+        same = {name: _same_results(tmp / f"{tags[name]}-0" / "noplots", tmp / "v0-0" / "noplots")
+                for name in versions if name != "now"}
     stages = list(best["now"]["timings"])
     for d in best.values():
         stages += [s for s in d["timings"] if s not in stages]
@@ -198,8 +212,10 @@ def results_rows(bag: Path) -> None:
     names = {PARALLEL_KEY: "perf||bnd"}
     print()
     print(f"bag -> results, default plan: fresh interpreter per run, best of {REPEATS} "
-          f"interleaved runs each [s] (bag_to_results = imports + read + identify + save; "
-          f"plots extra; process = the whole interpreter; perf||bnd = wall time of the "
+          f"interleaved runs each [s], load average {os.getloadavg()[0]:.1f} on "
+          f"{os.cpu_count()} cores (bag_to_results = imports + read + identify + save of "
+          f"results.json / results.npz: first rcrid import to results on disk; plots a "
+          f"separate stage; process = the whole interpreter; perf||bnd = wall time of the "
           f"performance and the gain bounds, run side by side)")
     width = 10
     print(f"{'code':<20}" + "".join(f"{names.get(c, c)[:width - 1]:>{width}}" for c in cols))
@@ -217,10 +233,10 @@ def results_rows(bag: Path) -> None:
     now = best["now"]["bag_to_results"]
     verdict = "MET" if now < TARGET_S else "NOT MET"
     line = f"bag -> results {now:.2f} s, target < {TARGET_S:g} s: {verdict}"
-    if base:
-        before = best[f"before ({BASE_REV})"]["bag_to_results"]
-        line += f"; before {before:.2f} s, ratio {before / now:.1f}x; results: {same}"
     print(line)
+    for name, note in same.items():
+        before = best[name]["bag_to_results"]
+        print(f"  {name}: {before:.2f} s, ratio {before / now:.2f}x; results: {note}")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -388,6 +388,18 @@ def test_beta_agrees_with_bisection_on_mu():
         np.testing.assert_allclose(sg.beta[k], hi, rtol=1e-6)
 
 
+def test_bound_only_search_gives_the_same_beta_bit_for_bit():
+    # attain=False (the performance peak search) skips only the attaining perturbation
+    rng = np.random.default_rng(16)
+    for h11_scale in (0.4, 0.9):  # mostly well-posed lines, and more ill-posed ones
+        lft = _random_lft(rng, 80, h11_scale)
+        full, bound = sup_gain(lft, 0.8), sup_gain(lft, 0.8, attain=False)
+        assert np.isfinite(full.beta).any() and np.isinf(full.beta).any()
+        for name in ("beta", "beta_hat", "beta_est", "d", "wellposed"):
+            np.testing.assert_array_equal(getattr(bound, name), getattr(full, name), err_msg=name)
+        assert np.all(bound.mu_gap == 0.0)
+
+
 def test_inverse_lft():
     rng = np.random.default_rng(15)
     lft = _random_lft(rng, 50)

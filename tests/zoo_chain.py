@@ -77,6 +77,37 @@ def _fixed_validation_plan(plan1: Any, conditions: tuple[str, ...], path: Path) 
                                     "experiments": exps}, sort_keys=False))
 
 
+def _shared_freqresp(systems: list[Any], f_hz: np.ndarray) -> list[np.ndarray]:
+    """:func:`rcrid_nodes.lti.freqresp` of each system, one resolvent solve per shared (A, B).
+
+    ``N^``, ``D^`` share their ``A`` and ``B``, so do ``Nc``, ``Dc``: on the dense grid
+    (>= 50,000 lines, above the size the pipeline's resolvent cache keeps) one solve serves
+    both, their ``C``, ``D`` stacked (the same products row by row).
+    """
+    import control
+
+    from rcrid_nodes.lti import freqresp
+
+    groups: dict[bytes, list[int]] = {}
+    for i, x in enumerate(systems):
+        key = b"".join(np.ascontiguousarray(np.asarray(m, float)).tobytes() + repr(np.shape(m)).encode()
+                       for m in (x.A, x.B)) + repr(float(x.dt)).encode()
+        groups.setdefault(key, []).append(i)
+    out: list[np.ndarray | None] = [None] * len(systems)
+    for idx in groups.values():
+        first = systems[idx[0]]
+        C = np.vstack([np.asarray(systems[i].C, float) for i in idx])
+        D = np.vstack([np.asarray(systems[i].D, float) for i in idx])
+        G = freqresp(control.ss(np.asarray(first.A, float), np.asarray(first.B, float), C, D,
+                                first.dt), f_hz)
+        row = 0
+        for i in idx:
+            p = np.shape(systems[i].C)[0]
+            out[i] = G[:, row:row + p]
+            row += p
+    return out
+
+
 def run_variant(name: str, seed: int, workdir: str, validation: str = "designed") -> dict[str, Any]:
     """The chain for zoo variant ``name`` with noise seed ``seed``; numbers for the checks.
 
@@ -85,14 +116,13 @@ def run_variant(name: str, seed: int, workdir: str, validation: str = "designed"
     """
     from rcrid_nodes.bag import write_record
     from rcrid_nodes.experiment import config_path
-    from rcrid_nodes.lti import freqresp
     from rcrid_nodes.model_set import perturbation_from_plant
     from rcrid_nodes.plan import load_plan
     from rcrid_nodes.results import Results
     from sim_plant.model import true_plant_frf
     from sim_plant.zoo import ZOO, closed_loop_poles, dense_frequency_grid, plant_poles
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     variant = next(v for v in ZOO if v.name == name)
     work = Path(workdir) / f"{name}-{seed}-{validation}"
     work.mkdir(parents=True, exist_ok=True)
@@ -122,7 +152,7 @@ def run_variant(name: str, seed: int, workdir: str, validation: str = "designed"
         + [closed_loop_poles(variant.stage, c, C) for c in variant.conditions]
         + [np.linalg.eigvals(np.asarray(x.A)) for x in factors])
     f_dense = dense_frequency_grid(poles)
-    F = [freqresp(x, f_dense) for x in factors]
+    F = _shared_freqresp(factors, f_dense)
     gamma = float(s["gamma"])
     per_condition = {}
     # bounds: the envelope of the grid interval holding each dense frequency
@@ -161,6 +191,7 @@ def run_variant(name: str, seed: int, workdir: str, validation: str = "designed"
         "dense_frequencies": int(f_dense.size),
         "validation_duration_s": float(plan2.total_samples * 4e-4),
         "wall_time_s": time.perf_counter() - t0,
+        "cpu_time_s": time.process_time() - cpu0,
     }
 
 

@@ -374,7 +374,7 @@ def _scaled_du(dn: np.ndarray, target: np.ndarray) -> np.ndarray:
     return dn * s[:, None, None]
 
 
-def sup_gain(lft: LFT, gamma: float, iterations: int = 90) -> SupGain:
+def sup_gain(lft: LFT, gamma: float, iterations: int = 90, attain: bool = True) -> SupGain:
     """Maximum gain ``max sigma_max(Fu(H, Du))`` over the ball ``sigma_max(Du) <= gamma``.
 
     Parameters
@@ -385,6 +385,10 @@ def sup_gain(lft: LFT, gamma: float, iterations: int = 90) -> SupGain:
         Radius of the perturbation ball.
     iterations : int
         Golden-section reductions of the scale search.
+    attain : bool
+        Also compute the attaining perturbation and the residual mu gap (``du``,
+        ``mu_gap``); ``False`` when only the bound is needed (``du`` is then zero where the
+        loop is well-posed, ``mu_gap`` zero; ``beta`` is the same).
 
     Returns
     -------
@@ -447,7 +451,7 @@ def sup_gain(lft: LFT, gamma: float, iterations: int = 90) -> SupGain:
         beta_est[ok] = b
         dopt[ok] = np.exp(x)
         beta_hat[ok] = _verify(h11[ok], h12[ok], h21o, h22o, gamma, x, b)
-        fin = np.flatnonzero(np.isfinite(b))
+        fin = np.flatnonzero(np.isfinite(b)) if attain else np.zeros(0, int)
         if fin.size:
             # attaining perturbation: mu(M_beta) = 1 at the optimum; its aligned vectors
             # give Delta = diag(Du / gamma, Dt) with det(I - M_beta Delta) = 0

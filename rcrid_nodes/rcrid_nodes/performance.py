@@ -515,7 +515,7 @@ def worst_case_performance(
         su = np.linalg.svd(lft.h21, compute_uv=False)
         se = np.linalg.svd(lft.h12, compute_uv=False)
         defect[0] = max(defect[0], float(np.max(np.abs(su - 1))), float(np.max(np.abs(se - 1))))
-        return sup_gain(lft, gamma).beta
+        return sup_gain(lft, gamma, attain=False).beta  # the bound only (the same beta)
 
     jn = peak_search(nominal, f_hz, **search)
     jw = peak_search(worst, f_hz, **search)
