@@ -60,7 +60,7 @@ SAMPLE_FIELDS = {"/stage/y": ("y", "position"), "/stage/u": ("u", "effort"),
 #: Runs in a fresh interpreter on one checkout: argv = bag, output folder.
 _DRIVER = r"""
 import json, sys, time
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 from rcrid_nodes.bag import read_bag
 from rcrid_nodes.pipeline import identify
 t1 = time.perf_counter()
@@ -69,11 +69,12 @@ t2 = time.perf_counter()
 results = identify([record])
 t3 = time.perf_counter()
 results.save(sys.argv[2] + "/noplots", plots=False)
-t4 = time.perf_counter()
+t4, c4 = time.perf_counter(), time.process_time()
 results.save(sys.argv[2] + "/plots", plots=True)
 t5 = time.perf_counter()
 print(json.dumps({"imports": t1 - t0, "read": t2 - t1, "identify": t3 - t2, "save": t4 - t3,
-                  "plots": (t5 - t4) - (t4 - t3), "timings": results.summary["timings"]}))
+                  "plots": (t5 - t4) - (t4 - t3), "cpu": c4 - c0,
+                  "timings": results.summary["timings"]}))
 """
 
 
@@ -208,15 +209,17 @@ def results_rows(bag: Path) -> None:
     stages = list(best["now"]["timings"])
     for d in best.values():
         stages += [s for s in d["timings"] if s not in stages]
-    cols = ["imports", "read", *stages, "other", "save", "bag_to_results", "plots", "process"]
+    cols = ["imports", "read", *stages, "other", "save", "bag_to_results", "cpu", "plots",
+            "process"]
     names = {PARALLEL_KEY: "perf||bnd"}
     print()
     print(f"bag -> results, default plan: fresh interpreter per run, best of {REPEATS} "
           f"interleaved runs each [s], load average {os.getloadavg()[0]:.1f} on "
           f"{os.cpu_count()} cores (bag_to_results = imports + read + identify + save of "
-          f"results.json / results.npz: first rcrid import to results on disk; plots a "
-          f"separate stage; process = the whole interpreter; perf||bnd = wall time of the "
-          f"performance and the gain bounds, run side by side)")
+          f"results.json / results.npz: first rcrid import to results on disk; cpu = its "
+          f"CPU time, all threads, the load-independent work; plots a separate stage; "
+          f"process = the whole interpreter; perf||bnd = wall time of the performance and "
+          f"the gain bounds, run side by side)")
     width = 10
     print(f"{'code':<20}" + "".join(f"{names.get(c, c)[:width - 1]:>{width}}" for c in cols))
     for name, d in best.items():
@@ -226,6 +229,7 @@ def results_rows(bag: Path) -> None:
         counted = (sum(v for k, v in row.items() if k not in PARALLEL_PARTS + (PARALLEL_KEY,))
                    + wall if wall is not None else sum(row.values()))
         row.update(imports=d["imports"], read=d["read"], save=d["save"], plots=d["plots"],
+                   cpu=d["cpu"],
                    bag_to_results=d["bag_to_results"], process=d["process"],
                    other=d["identify"] - counted)
         print(f"{name:<20}" + "".join(
