@@ -9,7 +9,7 @@ plant_node:
     measurement_std: 2.0e-9     # white measurement noise on y [m]
     disturbance_std: 0.02       # white input force disturbance [N]
     seed: 0                     # noise seed
-    min_subscribers: 3          # controller, excitation, recorder on /stage/y
+    min_subscribers: 1          # the controller on /stage/y
     stall_timeout: 10.0         # [s] max wait for u[k]
     start_timeout: 60.0         # [s] max wait for plan and subscribers
 controller_node:
@@ -17,19 +17,18 @@ controller_node:
     controller_file: ""         # empty: Cexp (rcrid_nodes.controller.cexp()) for the plan
     nominal_mass: 20.0          # [kg] per axis: the rigid-body model the controller must
                                 # stabilise and Cexp is designed on (0: no check)
-    min_subscribers: 2          # plant, recorder on /stage/u
+    min_subscribers: 2          # recorder, excitation on /stage/block (the plant on /stage/u)
     stall_timeout: 10.0
 excitation_node:
   ros__parameters:
     plan_file: ""               # empty: config/default_plan.yaml
-    lead: 100                   # samples r runs ahead of y (refilled when half used)
-    poll_period: 0.004          # [s] sleep between batches of y (fewer wake-ups)
-    min_subscribers: 2          # controller, recorder on /excitation/r1 and r2
+    lead_blocks: 4              # blocks of r (0.1 s each) ahead of the controller's progress
+    min_subscribers: 2          # controller, recorder on /excitation/block
     stall_timeout: 10.0
 recorder_node:
   ros__parameters:
     output_dir: bags
     bag_name: ""                # empty: rcrid_<date>_<time>
     status_period: 0.5          # [s] /recorder/status and chunk flush period
-    poll_period: 0.02           # [s] sleep between batches (DDS queues up to 5000 per topic)
+    poll_period: 0.02           # [s] sleep between batches (DDS queues up to 5000 blocks per topic)
     compression: zstd           # zstd | lz4 | none

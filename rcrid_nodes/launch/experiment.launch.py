@@ -6,9 +6,9 @@
 The identification node starts with the rig's four nodes and listens live. Nothing is
 counted by hand: the rig's publishers wait until every subscription the ROS graph shows
 on their topics is matched (``rawio.RigPeers``), and this launch also declares the
-identification node as one more subscriber of the sample topics (``min_subscribers`` + 1
-on plant, controller and excitation), so its samples are never lost, however the nodes'
-start-up interleaves.
+identification node as one more subscriber of the block topics (``min_subscribers`` + 1
+on controller and excitation, the publishers of ``/stage/block`` and ``/excitation/block``),
+so its samples are never lost, however the nodes' start-up interleaves.
 
 How it ends: when plant, controller and excitation have exited 0 (plan complete), the
 recorder gets SIGINT and finalises the bag; the launch ends when the identification node
@@ -25,8 +25,10 @@ and controller; empty: the params file's, by default the wafer stage and Cexp).
 from datetime import datetime
 from pathlib import Path
 
-#: The rig's publishing nodes and their default ``min_subscribers`` (config/rig.yaml).
+#: The rig's publishing nodes (their default ``min_subscribers``: config/rig.yaml).
 LOCKSTEP = ("plant_node", "controller_node", "excitation_node")
+#: The publishers of the block topics the identification node listens to.
+BLOCK_PUBLISHERS = ("controller_node", "excitation_node")
 
 
 class NodeFailedError(RuntimeError):
@@ -37,7 +39,7 @@ def _min_subscribers(params_file: str, node: str) -> int:
     """``min_subscribers`` of ``node`` in the params file (the node's default if absent)."""
     import yaml
 
-    defaults = {"plant_node": 3, "controller_node": 2, "excitation_node": 2}
+    defaults = {"plant_node": 1, "controller_node": 2, "excitation_node": 2}
     doc = yaml.safe_load(Path(params_file).read_text()) or {}
     value = ((doc.get(node) or {}).get("ros__parameters") or {}).get("min_subscribers")
     return int(value) if value is not None else defaults[node]
@@ -97,7 +99,8 @@ def generate_launch_description():
         bag_name = LaunchConfiguration("bag_name").perform(context)
         output_dir = LaunchConfiguration("output_dir").perform(context)
         results = LaunchConfiguration("results_dir").perform(context) or f"results/{bag_name}"
-        extra = {n: {"min_subscribers": _min_subscribers(params, n) + 1} for n in LOCKSTEP}
+        extra = {n: ({"min_subscribers": _min_subscribers(params, n) + 1}
+                     if n in BLOCK_PUBLISHERS else {}) for n in LOCKSTEP}
         for node, name in (("plant_node", "plant_file"), ("controller_node", "controller_file")):
             value = LaunchConfiguration(name).perform(context)
             if value:  # else the params file's

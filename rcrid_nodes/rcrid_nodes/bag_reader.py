@@ -1,5 +1,10 @@
 """The bag reader: :func:`read_bag` streams a bag into an :class:`ExperimentRecord`.
 
+Three kinds of bag give the same record: the rig's block bags (``/stage/block`` with y and
+u, ``/excitation/block`` with r2 and r1, one ``JointTrajectory`` per 0.1 s of samples),
+the per-sample JointState bags of issue 11 (four sample topics) and the two-axis
+PointStamped / Vector3Stamped bags written before JointState.
+
 It streams the file a record at a time (:mod:`rcrid_nodes.mcap_reader`): each chunk is
 decompressed and its sample messages decoded with one vectorised numpy pass into
 preallocated arrays, so memory is the signals kept plus one chunk (issue 10). It checks the
@@ -42,18 +47,23 @@ from rcrid_nodes.record import (
     PlannedSignal,
 )
 from rcrid_nodes.recording import (
+    BLOCK_TOPICS,
     CONTROLLER_TOPIC,
     PLAN_TOPIC,
     SAMPLE_TOPICS,
     STRING,
+    _check_blocks,
     _check_steady_state,
     _common_range,
+    _decode_blocks,
     _decode_samples,
     _parse_latched,
+    _require,
     _require_sample,
+    block_decoder,
     sample_decoder,
 )
-from rcrid_nodes.topics import JOINT_STATE
+from rcrid_nodes.topics import JOINT_STATE, JOINT_TRAJECTORY
 
 # --------------------------------------------------------------------------------------
 # Streaming read: chunk by chunk into preallocated arrays (issue 10)
@@ -94,6 +104,7 @@ class _Stream:
     stored: dict[str, _Stored]
     mismatch: str  # first difference of r1 / r2 from the first plan ("" for none)
     cut: str
+    samples: dict[str, int]  # samples read per sample topic (index checked: 0 .. n-1)
 
 
 class _StreamReader:
@@ -165,9 +176,11 @@ class _StreamReader:
             self.latched[ch.topic].extend(msgs)
             if ch.topic == PLAN_TOPIC and not self.plan_seen:
                 self._first_plan(msgs[0])
-        elif ch.topic in SAMPLE_TOPICS:
+        elif ch.topic in SAMPLE_TOPICS or ch.topic in BLOCK_TOPICS:
             if not self.plan_seen:
                 self.before_plan.append((ch, msgs))
+            elif ch.topic in BLOCK_TOPICS:
+                self._blocks(ch, msgs)
             else:
                 self._samples(ch, msgs)
 
@@ -182,12 +195,31 @@ class _StreamReader:
         if self.check_excitation:
             self.excitation = PlannedExcitation(self.plan)
         for ch, msgs in self.before_plan:
-            self._samples(ch, msgs)
+            (self._blocks if ch.topic in BLOCK_TOPICS else self._samples)(ch, msgs)
         self.before_plan.clear()
 
     def _check(self, topic: str, k0: int, xy: np.ndarray) -> None:
         if not self.mismatch and self.excitation is not None:
             self.mismatch = self.excitation.mismatch(self.label, topic, k0, xy)
+
+    def _blocks(self, ch: _Channel, msgs: list[bytes]) -> None:
+        """Blocks of a block topic: their samples go to its two sample topics."""
+        topic = ch.topic
+        try:
+            decoder = self.decoders.get(topic) or self.decoders.setdefault(
+                topic, block_decoder(self.label, topic, ch.msgtype, self.plan))
+            k0, points, first, second = decoder.decode_many(msgs)
+        except (CdrError, BagError) as exc:
+            raise _IrregularBagError(str(exc)) from None
+        roles = BLOCK_TOPICS[topic]
+        start = self.next_k[roles[0]]
+        try:
+            _check_blocks(self.label, topic, np.concatenate(([0], k0 - start)),
+                          np.concatenate(([0], points)))
+        except BagError:
+            raise _IrregularBagError(f"topic {topic}: sample index") from None
+        for sample_topic, xy in zip(roles, (first, second), strict=True):
+            self._put(sample_topic, start, xy)
 
     def _samples(self, ch: _Channel, msgs: list[bytes]) -> None:
         topic = ch.topic
@@ -200,9 +232,13 @@ class _StreamReader:
         k0 = self.next_k[topic]
         if k[0] != k0 or (k.size > 1 and not (np.diff(k) == 1).all()):
             raise _IrregularBagError(f"topic {topic}: sample index")
+        self._put(topic, k0, xy)
+
+    def _put(self, topic: str, k0: int, xy: np.ndarray) -> None:
+        """Samples ``k0 ..`` of a sample topic (index checked): checked, compared, stored."""
         if not np.isfinite(xy).all():
             raise _IrregularBagError(f"topic {topic}: non-finite value")
-        self.next_k[topic] = k0 + k.size
+        self.next_k[topic] = k0 + len(xy)
         if topic in _REFERENCE_COLUMNS:
             self._check(topic, k0, xy)
         if topic in self.store:
@@ -227,7 +263,12 @@ def _stream(
     cut = _check_cut(label, cuts, reader.n_chunks, counts, meta, allow_truncated)
     width = len(reader.plan.axes) if reader.plan is not None else 2
     stored = {t: reader.stored.get(t, _Stored(0, width)) for t in store}
-    return _Stream(reader.latched, counts, stored, reader.mismatch, cut)
+    return _Stream(reader.latched, counts, stored, reader.mismatch, cut, dict(reader.next_k))
+
+
+def _is_block_bag(topics: Collection[str]) -> bool:
+    """True for a bag of the block rig (a block topic present, no per-sample topic)."""
+    return any(t in topics for t in BLOCK_TOPICS) and not any(t in topics for t in SAMPLE_TOPICS)
 
 
 
@@ -240,12 +281,22 @@ def _read_whole(
 ) -> tuple[Any, Any, dict[str, np.ndarray], int]:
     """The whole-file reader: every message in memory, every contract violation named."""
     topics, cut = _read_topics(label, files, meta, allow_truncated)
-    for topic in SAMPLE_TOPICS:
-        _require_sample(label, topics, topic)
+    blocks = _is_block_bag(topics)
+    for topic in (BLOCK_TOPICS if blocks else SAMPLE_TOPICS):
+        if blocks:
+            _require(label, topics, topic, JOINT_TRAJECTORY)
+        else:
+            _require_sample(label, topics, topic)
     plan, controller = _parse_latched(label, topics)
     signals: dict[str, np.ndarray] = {}
     sizes: dict[str, int] = {}
-    for topic in SAMPLE_TOPICS:
+    if blocks:
+        for topic, roles in BLOCK_TOPICS.items():
+            msgtype, msgs = topics[topic]
+            values = _decode_blocks(label, topic, msgs, block_decoder(label, topic, msgtype, plan))
+            signals.update(zip(roles, values, strict=True))
+            sizes[topic] = len(values[0])
+    for topic in () if blocks else SAMPLE_TOPICS:
         msgtype, msgs = topics[topic]
         k, xy = _decode_samples(label, topic, msgs, sample_decoder(label, topic, msgtype, plan))
         signals[topic] = xy
@@ -272,14 +323,23 @@ def _read_stream(
     """The streaming reader (:func:`_stream`), then the checks of :func:`_read_whole`."""
     store = ["/stage/y", "/stage/u"] + ([] if planned_reference else list(_REFERENCE_COLUMNS))
     s = _stream(label, files, meta, allow_truncated, store, check_excitation or planned_reference)
-    types = {t: s.counts.get(t, ("",))[0] for t in (*SAMPLE_TOPICS, PLAN_TOPIC, CONTROLLER_TOPIC)}
-    if (any(types[t] not in (JOINT_STATE, legacy) for t, (legacy, _) in SAMPLE_TOPICS.items())
-            or types[PLAN_TOPIC] != STRING or types[CONTROLLER_TOPIC] != STRING
+    blocks = _is_block_bag(s.counts)
+    types = {t: s.counts.get(t, ("",))[0]
+             for t in (*SAMPLE_TOPICS, *BLOCK_TOPICS, PLAN_TOPIC, CONTROLLER_TOPIC)}
+    if blocks:
+        bad_samples = any(types[t] != JOINT_TRAJECTORY for t in BLOCK_TOPICS)
+    else:
+        bad_samples = any(types[t] not in (JOINT_STATE, legacy)
+                          for t, (legacy, _) in SAMPLE_TOPICS.items())
+    if (bad_samples or types[PLAN_TOPIC] != STRING or types[CONTROLLER_TOPIC] != STRING
             or not all(s.latched.values())):
         raise _IrregularBagError("a topic is missing, of another type or without a message")
     topics = {t: (STRING, msgs) for t, msgs in s.latched.items()}
     plan, controller = _parse_latched(label, topics)
-    sizes = {t: s.counts[t][1] for t in SAMPLE_TOPICS}
+    if blocks:  # each block topic covers the samples of its two sample topics
+        sizes = {t: s.samples[roles[0]] for t, roles in BLOCK_TOPICS.items()}
+    else:
+        sizes = {t: s.samples[t] for t in SAMPLE_TOPICS}
     n = _common_range(label, sizes, int(plan.total_samples), s.cut, allow_truncated)
     if s.mismatch:
         raise PlanMismatchError(s.mismatch)

@@ -1050,3 +1050,440 @@ class JointStateLayout:
             except CdrError as exc:
                 raise CdrError(f"message {i}: {exc}") from None
         return k, values
+
+
+# --------------------------------------------------------------------------------------
+# trajectory_msgs/msg/JointTrajectory: a block of B samples of two signals
+# --------------------------------------------------------------------------------------
+
+#: Byte kinds of a block layout (what :class:`BlockLayout` checks, ignores or fills).
+_CONST, _PAD, _STAMP, _FIRST, _SECOND = range(5)
+
+
+def block_trailing_bytes(points: int) -> int:
+    """Bytes a decoder accepts after a block of ``points`` samples.
+
+    rclpy's serializer reports a length up to 8 bytes per point (plus
+    :data:`TRAILING_BYTES`) beyond the message; rosbags and rcrid write none.
+    """
+    return TRAILING_BYTES + 8 * points
+
+
+class JointTrajectoryBlock(NamedTuple):
+    """A ``trajectory_msgs/msg/JointTrajectory`` as parsed by :func:`parse_joint_trajectory`.
+
+    Attributes
+    ----------
+    sec, nanosec : int
+        ``header.stamp``.
+    frame_id : str
+        ``header.frame_id``.
+    joint_names : tuple of str
+        Joint (axis) names.
+    points : tuple of tuple
+        Per point ``(positions, velocities, accelerations, effort, (sec, nanosec))``.
+
+    """
+
+    sec: int
+    nanosec: int
+    frame_id: str
+    joint_names: tuple[str, ...]
+    points: tuple[tuple[Any, ...], ...]
+
+
+def parse_joint_trajectory(buf: bytes) -> JointTrajectoryBlock:
+    """Parse any serialized ``trajectory_msgs/msg/JointTrajectory`` (the general, slow decoder).
+
+    Raises
+    ------
+    CdrError
+        If the encapsulation is not little-endian CDR, a length field runs past the end,
+        a string is not NUL-terminated UTF-8, or more than :data:`TRAILING_BYTES` bytes
+        follow the message.
+
+    """
+    if len(buf) < 4:
+        raise CdrError(f"JointTrajectory: message of {len(buf)} bytes is shorter than its CDR header")
+    _check_header(buf, "JointTrajectory")
+    c = _Cursor(buf)
+    sec, nanosec = c.take("iI", 4, "header.stamp")
+    frame_id = c.string("header.frame_id")
+    names = tuple(c.string(f"joint_names[{i}]") for i in range(c.count("joint_names")))
+    points = []
+    for i in range(c.count("points")):
+        arrays = []
+        for what in ("positions", "velocities", "accelerations", "effort"):
+            n = c.count(f"points[{i}].{what}")
+            arrays.append(c.take(f"{n}d", 8, f"points[{i}].{what}") if n else ())
+        arrays.append(c.take("iI", 4, f"points[{i}].time_from_start"))
+        points.append(tuple(arrays))
+    extra = len(c.buf) - c.pos
+    if extra > block_trailing_bytes(len(points)):
+        raise CdrError(f"JointTrajectory: {extra} bytes after the message (at most "
+                       f"{block_trailing_bytes(len(points))} expected)")
+    return JointTrajectoryBlock(sec, nanosec, frame_id, names, tuple(points))
+
+
+def block_span(buf: bytes) -> tuple[int, int, int]:
+    """``(sec, nanosec, points)`` of any serialized JointTrajectory, without its values.
+
+    Reads the stamp, skips ``frame_id`` and ``joint_names`` and reads the points count: a
+    few ``struct`` reads, for readers that do not know the axes (the recorder before the
+    plan arrived).
+
+    Raises
+    ------
+    CdrError
+        If the message is not little-endian CDR or ends before its points count.
+
+    """
+    try:
+        _check_header(buf, "JointTrajectory")
+        sec, nanosec, n = struct.unpack_from("<iII", buf, 4)
+        pos = 16 + n
+        pos += -(pos - 4) % 4
+        (names,) = _U32.unpack_from(buf, pos)
+        pos += 4
+        for _ in range(min(names, len(buf))):
+            (n,) = _U32.unpack_from(buf, pos)
+            pos += 4 + n
+            pos += -(pos - 4) % 4
+        (points,) = _U32.unpack_from(buf, pos)
+    except struct.error:
+        raise CdrError(f"JointTrajectory: message of {len(buf)} bytes ends before its points count") from None
+    return sec, nanosec, points
+
+
+class BlockLayout:
+    """The fixed CDR layout of one block message: ``m`` samples of two ``n``-axis signals.
+
+    A block (docs/design.md, "Topics") is a ``trajectory_msgs/msg/JointTrajectory`` with
+    ``header.stamp = k0 * Ts`` (the sim time of its first sample ``k0``), ``frame_id ""``,
+    ``joint_names`` = the plan's axes and ``m`` points; point ``i`` holds sample ``k0 + i``:
+    the first signal in ``positions``, the second in ``effort`` (``n`` values each),
+    ``velocities`` and ``accelerations`` empty, ``time_from_start = i * Ts``. For given
+    names, ``m`` and ``Ts`` every block has the same bytes outside the stamp and the values,
+    so one template and two index arrays encode and decode it (numpy gather / scatter, no
+    per-sample Python); the bytes are those of rosbags' CDR serializer (zero padding).
+
+    Parameters
+    ----------
+    names : tuple of str
+        ``joint_names``: the plan's axes.
+    points : int
+        Samples in the block, ``m >= 1``.
+    sample_time_ns : int
+        ``Ts`` in nanoseconds (``time_from_start`` and the stamp grid).
+
+    Attributes
+    ----------
+    size : int
+        Bytes of one block message.
+    template : bytes
+        The block with stamp 0 and all values 0.
+
+    Raises
+    ------
+    CdrError
+        On bad names, ``points < 1`` or a bad sample time.
+
+    Examples
+    --------
+    >>> lay = BlockLayout(("x", "y"), 3, 400_000)
+    >>> k0, a, b = lay.decode(lay.encode(250, np.ones((3, 2)), np.zeros((3, 2))))
+    >>> k0, a.shape, float(a.sum()), float(b.sum())
+    (250, (3, 2), 6.0, 0.0)
+
+    """
+
+    def __init__(self, names: Sequence[str], points: int,
+                 sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS) -> None:
+        names = tuple(names)
+        JointStateLayout(names, "position", sample_time_ns)  # the same rules for names and Ts
+        if isinstance(points, bool) or not isinstance(points, (int, np.integer)) or points < 1:
+            raise CdrError(f"JointTrajectory block: points must be an integer >= 1, got {points!r}")
+        self.names, self.n, self.points = names, len(names), int(points)
+        self.sample_time_ns = int(sample_time_ns)
+        msg = bytearray(_ENCAPSULATION)
+        kind = [_CONST, _CONST, _PAD, _PAD]
+
+        def put(data: bytes, what: int = _CONST) -> None:
+            msg.extend(data)
+            kind.extend([what] * len(data))
+
+        def align(size: int) -> None:
+            pad = -(len(msg) - 4) % size
+            put(bytes(pad), _PAD)
+
+        put(bytes(8), _STAMP)
+        put(_U32.pack(1) + b"\x00")  # frame_id ""
+        align(4)
+        put(_U32.pack(self.n))
+        for a in names:
+            align(4)
+            text = a.encode("utf-8") + b"\x00"
+            put(_U32.pack(len(text)) + text)
+        align(4)
+        self._points_at = len(msg)
+        put(_U32.pack(self.points))
+        for i in range(self.points):
+            for _what, values in (("positions", _FIRST), ("velocities", None),
+                                 ("accelerations", None), ("effort", _SECOND)):
+                align(4)
+                put(_U32.pack(self.n if values is not None else 0))
+                if values is not None:
+                    align(8)
+                    put(bytes(8 * self.n), values)
+            align(4)
+            sec, nanosec = divmod(i * self.sample_time_ns, _NS_PER_S)
+            put(struct.pack("<iI", sec, nanosec))
+        self.size = len(msg)
+        self._trailing = block_trailing_bytes(self.points)
+        self.template = bytes(msg)
+        kinds = np.array(kind, np.uint8)
+        self._checked = np.flatnonzero(kinds == _CONST)
+        self._expected = np.frombuffer(self.template, np.uint8)[self._checked]
+        # byte positions of the values, (m * n * 8,) in sample-major, axis-minor order
+        self._first = np.flatnonzero(kinds == _FIRST)
+        self._second = np.flatnonzero(kinds == _SECOND)
+
+    def __repr__(self) -> str:
+        return f"BlockLayout({self.names!r}, {self.points}, {self.sample_time_ns})"
+
+    def encode(self, k0: int, first: np.ndarray, second: np.ndarray) -> bytes:
+        """Serialize the block of samples ``k0 .. k0 + m - 1``.
+
+        Parameters
+        ----------
+        k0 : int
+            Index of the first sample; the stamp is ``k0 * Ts``.
+        first, second : numpy.ndarray
+            ``(m, n)`` values: ``positions`` and ``effort`` of the points.
+
+        Raises
+        ------
+        CdrError
+            If ``k0`` is negative or overflows a stamp, or a shape is not ``(m, n)``.
+
+        """
+        shape = (self.points, self.n)
+        first = np.ascontiguousarray(first, dtype="<f8")
+        second = np.ascontiguousarray(second, dtype="<f8")
+        if first.shape != shape or second.shape != shape:
+            raise CdrError(f"JointTrajectory block: expected values of shape {shape}, got "
+                           f"{first.shape} and {second.shape}")
+        sec, nanosec = _stamp(k0, self.sample_time_ns)
+        buf = np.frombuffer(self.template, np.uint8).copy()
+        buf[self._first] = first.view(np.uint8).ravel()
+        buf[self._second] = second.view(np.uint8).ravel()
+        out = buf.tobytes()
+        return out[:4] + struct.pack("<iI", sec, nanosec) + out[12:]
+
+    def decode(self, buf: bytes) -> tuple[int, np.ndarray, np.ndarray]:
+        """First sample index and the ``(m, n)`` values of one block of this layout.
+
+        Raises
+        ------
+        CdrError
+            If the message is not of this layout (what differs is named).
+
+        """
+        k0, first, second = self.decode_many([buf])
+        return int(k0[0]), first[0], second[0]
+
+    def decode_many(self, bufs: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Decode many blocks of this layout in one numpy pass.
+
+        Returns
+        -------
+        k0 : numpy.ndarray
+            ``(M,)`` int64 first sample indices.
+        first, second : numpy.ndarray
+            ``(M, m, n)`` float64 values.
+
+        Raises
+        ------
+        CdrError
+            If a message is not of this layout (position and what differs named).
+
+        """
+        count = len(bufs)
+        if count == 0:
+            empty = np.zeros((0, self.points, self.n))
+            return np.zeros(0, np.int64), empty, empty.copy()
+        lengths = {len(b) for b in bufs}
+        length = lengths.pop() if len(lengths) == 1 else -1
+        if not self.size <= length <= self.size + self._trailing:
+            for i, b in enumerate(bufs):
+                if not self.size <= len(b) <= self.size + self._trailing:
+                    raise CdrError(f"message {i}: {self._why(b)}")
+            return self._decode_each(bufs)
+        raw = np.frombuffer(b"".join(bufs), np.uint8).reshape(count, length)
+        ok = (raw[:, self._checked] == self._expected).all(axis=1)
+        stamp = np.ascontiguousarray(raw[:, 4:12]).view("<u4")
+        sec, nanosec = stamp[:, 0].view("<i4"), stamp[:, 1]
+        k0, on_grid = _stamps_to_k(sec, nanosec, self.sample_time_ns)
+        ok &= on_grid
+        if not ok.all():
+            i = int(np.flatnonzero(~ok)[0])
+            raise CdrError(f"message {i}: {self._why(bufs[i])}")
+        shape = (count, self.points, self.n)
+        first = np.ascontiguousarray(raw[:, self._first]).view("<f8").reshape(shape)
+        second = np.ascontiguousarray(raw[:, self._second]).view("<f8").reshape(shape)
+        return k0, first, second
+
+    def _decode_each(self, bufs: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        parts = [self.decode_many([b]) for b in bufs]
+        return tuple(np.concatenate([p[j] for p in parts]) for j in range(3))  # type: ignore[return-value]
+
+    def _why(self, buf: bytes) -> str:
+        """What makes ``buf`` differ from this layout (the slow path of the decoders)."""
+        msg = parse_joint_trajectory(buf)
+        prefix = f"JointTrajectory block ({', '.join(self.names)})"
+        if msg.joint_names != self.names:
+            return f"{prefix}: joint_names is {list(msg.joint_names)}, expected {list(self.names)}"
+        if msg.frame_id:
+            return f"{prefix}: header.frame_id is {msg.frame_id!r}, expected ''"
+        if len(msg.points) != self.points:
+            return f"{prefix}: {len(msg.points)} points, expected {self.points}"
+        for i, p in enumerate(msg.points):
+            for j, what in enumerate(("positions", "velocities", "accelerations", "effort")):
+                want = self.n if what in ("positions", "effort") else 0
+                if len(p[j]) != want:
+                    return f"{prefix}: points[{i}].{what} has {len(p[j])} values, expected {want}"
+            sec, nanosec = divmod(i * self.sample_time_ns, _NS_PER_S)
+            if tuple(p[4]) != (sec, nanosec):
+                return (f"{prefix}: points[{i}].time_from_start is {p[4][0]}.{p[4][1]:09d} s, "
+                        f"expected i * Ts = {sec}.{nanosec:09d} s")
+        try:
+            _stamp_to_k(msg.sec, msg.nanosec, "JointTrajectory block", self.sample_time_ns)
+        except CdrError as exc:
+            return str(exc)
+        return f"{prefix}: message of {len(buf)} bytes does not match the layout of {self.size}"
+
+
+class BlockCodec:
+    """Encode and decode the blocks of one plan: any number of points per block.
+
+    Holds a :class:`BlockLayout` per block length met (normally two: ``B`` and the last,
+    shorter block of a plan).
+
+    Parameters
+    ----------
+    names : tuple of str
+        The plan's axes.
+    sample_time_ns : int
+        The plan's ``Ts`` in nanoseconds.
+
+    Examples
+    --------
+    >>> codec = BlockCodec(("x",), 400_000)
+    >>> k0, y, u = codec.decode(codec.encode(5, np.ones((2, 1)), np.zeros((2, 1))))
+    >>> k0, y.ravel().tolist()
+    (5, [1.0, 1.0])
+
+    """
+
+    def __init__(self, names: Sequence[str], sample_time_ns: int = DEFAULT_SAMPLE_TIME_NS) -> None:
+        self.names = tuple(names)
+        self.sample_time_ns = _check_ts(sample_time_ns)
+        self._layouts: dict[int, BlockLayout] = {}
+        self._points_at = self.layout(1)._points_at
+
+    def layout(self, points: int) -> BlockLayout:
+        """The layout of a block of ``points`` samples (built once)."""
+        lay = self._layouts.get(points)
+        if lay is None:
+            lay = self._layouts[points] = BlockLayout(self.names, points, self.sample_time_ns)
+        return lay
+
+    def points(self, buf: bytes) -> int:
+        """Number of points of a block of these names (read at its fixed offset).
+
+        Raises
+        ------
+        CdrError
+            If the message is too short to hold the count, or it is zero.
+
+        """
+        if len(buf) < self._points_at + 4:
+            raise CdrError(f"JointTrajectory block: message of {len(buf)} bytes ends before its points")
+        (m,) = _U32.unpack_from(buf, self._points_at)
+        if m < 1 or m > len(buf):
+            raise CdrError(f"JointTrajectory block ({', '.join(self.names)}): points count {m} "
+                           f"does not fit a message of {len(buf)} bytes (or names differ: "
+                           f"{self._names_of(buf)})")
+        return m
+
+    def span(self, buf: bytes) -> tuple[int, int]:
+        """``(k0, m)``: first sample index and samples of a block, without its values.
+
+        Raises
+        ------
+        CdrError
+            If the header or the points count is not that of a block of these names and ``Ts``.
+
+        """
+        if len(buf) < 12:
+            raise CdrError(f"JointTrajectory block: message of {len(buf)} bytes ends inside its header")
+        _check_header(buf, "JointTrajectory block")
+        sec, nanosec = struct.unpack_from("<iI", buf, 4)
+        return _stamp_to_k(sec, nanosec, "JointTrajectory block", self.sample_time_ns), self.points(buf)
+
+    def _names_of(self, buf: bytes) -> str:
+        try:
+            return str(list(parse_joint_trajectory(buf).joint_names))
+        except CdrError as exc:
+            return str(exc)
+
+    def encode(self, k0: int, first: np.ndarray, second: np.ndarray) -> bytes:
+        """The block of samples ``k0 ..`` with the ``(m, n)`` values ``first`` and ``second``."""
+        return self.layout(len(first)).encode(k0, first, second)
+
+    def decode(self, buf: bytes) -> tuple[int, np.ndarray, np.ndarray]:
+        """``(k0, first (m, n), second (m, n))`` of one block (any ``m``)."""
+        return self.layout(self.points(buf)).decode(buf)
+
+    def decode_many(self, bufs: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Decode many blocks: runs of equal length in one numpy pass each.
+
+        Returns
+        -------
+        k0 : numpy.ndarray
+            ``(M,)`` first sample index of each block.
+        points : numpy.ndarray
+            ``(M,)`` samples of each block.
+        first, second : numpy.ndarray
+            ``(sum(points), n)`` values of every sample, block after block.
+
+        Raises
+        ------
+        CdrError
+            If a message is not a block of these names and ``Ts`` (its position named).
+
+        """
+        k0 = np.empty(len(bufs), np.int64)
+        points = np.empty(len(bufs), np.int64)
+        firsts, seconds = [], []
+        i = 0
+        while i < len(bufs):
+            try:
+                m = self.points(bufs[i])
+            except CdrError as exc:
+                raise CdrError(f"message {i}: {exc}") from None
+            j = i + 1
+            while j < len(bufs) and len(bufs[j]) == len(bufs[i]) and self.points(bufs[j]) == m:
+                j += 1
+            try:
+                k, a, b = self.layout(m).decode_many(bufs[i:j])
+            except CdrError as exc:
+                raise CdrError(f"message {i}+{str(exc).removeprefix('message ')}") from None
+            k0[i:j], points[i:j] = k, m
+            firsts.append(a.reshape(-1, len(self.names)))
+            seconds.append(b.reshape(-1, len(self.names)))
+            i = j
+        n = len(self.names)
+        first = np.concatenate(firsts) if firsts else np.zeros((0, n))
+        second = np.concatenate(seconds) if seconds else np.zeros((0, n))
+        return k0, points, first, second

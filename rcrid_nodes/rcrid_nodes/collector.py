@@ -4,9 +4,11 @@
 or a bag) one at a time, stores every sample by its index ``k`` into arrays preallocated
 from the plan (``total_samples``), and checks the recording contract as it goes: the index
 of each sample topic runs 0, 1, ..., N-1 with nothing missing, duplicated or beyond the
-plan. The samples are the rig's ``sensor_msgs/JointState`` messages with the plan's axes
-and ``Ts`` (:class:`rcrid_nodes.rig_messages.SampleCodecs`); messages that come before the
-plan are kept and decoded once it is there. Once every sample of the plan and the
+plan. The samples come in the rig's blocks (``/stage/block``: y and u, ``/excitation/block``:
+r2 and r1, ``trajectory_msgs/JointTrajectory``, :class:`rcrid_nodes.cdr.BlockCodec`) or one
+``sensor_msgs/JointState`` per sample (:class:`rcrid_nodes.rig_messages.SampleCodecs`), with
+the plan's axes and ``Ts``; messages that come before the plan are kept and decoded once
+it is there. Once every sample of the plan and the
 controller have arrived it builds the same :class:`~rcrid_nodes.record.ExperimentRecord` that
 :func:`rcrid_nodes.bag.read_bag` returns for the bag of the run, so the live and the
 offline results come from identical inputs.
@@ -23,10 +25,14 @@ from rcrid_nodes.cdr import decode_string
 from rcrid_nodes.errors import CdrError, NonFiniteSampleError, RcridError, SampleIndexError
 from rcrid_nodes.plan import Plan
 from rcrid_nodes.rig_messages import SampleCodecs
-from rcrid_nodes.topics import SAMPLES, by_role
+from rcrid_nodes.topics import BLOCKS, SAMPLES, by_role
 
 #: Sample topics -> ExperimentRecord field (:data:`rcrid_nodes.topics.SAMPLES`).
 SAMPLE_FIELDS: dict[str, str] = {t.name: t.role for t in SAMPLES}
+#: Block topics -> the sample topics of their ``positions`` and ``effort``
+#: (:attr:`rcrid_nodes.topics.Topic.carries`).
+BLOCK_TOPICS: dict[str, tuple[str, str]] = {
+    t.name: tuple(by_role(r).name for r in t.carries) for t in BLOCKS}  # type: ignore[misc]
 PLAN_TOPIC = by_role("plan").name
 CONTROLLER_TOPIC = by_role("controller").name
 
@@ -118,7 +124,7 @@ class SampleCollector:
             self._set_plan(self._text(topic, buf))
         elif topic == CONTROLLER_TOPIC:
             self._set_controller(self._text(topic, buf))
-        elif topic in SAMPLE_FIELDS:
+        elif topic in SAMPLE_FIELDS or topic in BLOCK_TOPICS:
             if self.plan is None:
                 if len(self._pending) >= MAX_PENDING:
                     raise CollectorError(
@@ -169,7 +175,41 @@ class SampleCollector:
             )
         self.controller, self._controller_json = ctrl, text
 
+    def _add_block(self, topic: str, buf: bytes) -> None:
+        """One block: samples ``k0 .. k0 + m - 1`` of its two sample topics."""
+        try:
+            k0, first, second = self._codecs.block.decode(buf)
+        except CdrError as exc:
+            raise CollectorError(f"{self.source}: {topic}: {exc}") from None
+        m = len(first)
+        for sample_topic, values in zip(BLOCK_TOPICS[topic], (first, second), strict=True):
+            expected = self._next[sample_topic]
+            total = self._values[sample_topic].shape[0]
+            if k0 != expected or k0 + m > total:
+                if k0 + m > total:
+                    why = (f"block of samples {k0}..{k0 + m - 1} goes beyond the plan "
+                           f"(total_samples {total})")
+                elif k0 < expected:
+                    why = f"block from sample {k0} arrived again or out of order (expected {expected})"
+                else:
+                    why = f"samples {expected}..{k0 - 1} missing (gap before the block from {k0})"
+                raise SampleIndexError(f"{self.source}: {topic}: {why}")
+            rows = self._values[sample_topic][k0 : k0 + m]
+            rows[:] = values
+            finite = np.isfinite(rows).all(axis=1)
+            if not finite.all():
+                i = int(np.flatnonzero(~finite)[0])
+                bad = rows[i].tolist()
+                rows[:] = np.nan
+                raise NonFiniteSampleError(f"{self.source}: {topic}: sample {k0 + i} "
+                                           f"({sample_topic}) is not finite {bad}")
+        for sample_topic in BLOCK_TOPICS[topic]:
+            self._next[sample_topic] = k0 + m
+
     def _add_sample(self, topic: str, buf: bytes) -> None:
+        if topic in BLOCK_TOPICS:
+            self._add_block(topic, buf)
+            return
         try:
             k, values = self._codecs.by_topic[topic].decode(buf)
         except CdrError as exc:

@@ -12,10 +12,13 @@ are alive but nothing moves, the runner names the node the loop waits for:
 ================================================  ==========================
 heartbeats                                        the node that owes
 ================================================  ==========================
-controller waits on /excitation/r1 or r2          excitation_node
+controller waits on /excitation/block             excitation_node
 plant waits on /stage/u                           controller_node
 controller waits on /stage/y                      plant_node
 ================================================  ==========================
+
+Progress is counted in samples from the recorder's status: it records the two block
+topics (``/stage/block``, ``/excitation/block``), each block counting its samples.
 
 Start order (docs/design.md, "Lockstep protocol"): recorder, wait for its ``RCRID_READY``
 line, then controller and excitation, then the plant.  The run is complete when plant,
@@ -53,13 +56,19 @@ from rcrid_nodes.runner_link import (  # noqa: F401 - NODE_MODULES, RUN_ID_ENV r
     STATUS_FD_ENV,
     STATUS_MARK,
 )
-from rcrid_nodes.topics import SAMPLES
+from rcrid_nodes.topics import BLOCKS
 
 #: Nodes in the lockstep loop; each exits 0 by itself after the last sample.
 LOCKSTEP_NODES: tuple[str, ...] = ("controller_node", "excitation_node", "plant_node")
-_SAMPLE_TOPICS = tuple(t.name for t in SAMPLES)
-#: Default ``min_subscribers`` of the publishing nodes (the rig's own subscribers).
-_MIN_SUBSCRIBERS = {"plant_node": 3, "controller_node": 2, "excitation_node": 2}
+#: The recorded topics whose sample counts measure the run's progress (the two blocks).
+_SAMPLE_TOPICS = tuple(t.name for t in BLOCKS)
+#: Default ``min_subscribers`` of the publishing nodes (the rig's own subscribers): plant
+#: on /stage/y (controller), controller on /stage/block (recorder, excitation), excitation
+#: on /excitation/block (controller, recorder).
+_MIN_SUBSCRIBERS = {"plant_node": 1, "controller_node": 2, "excitation_node": 2}
+#: The nodes a listener of the block topics (e.g. a live identification node) subscribes
+#: to: ``extra_subscribers`` is added to their ``min_subscribers``.
+BLOCK_PUBLISHERS: tuple[str, ...] = ("controller_node", "excitation_node")
 #: Bag names the runner refuses: ``logs`` is the node-log folder next to the bags.
 RESERVED_BAG_NAMES = frozenset({"logs"})
 #: A gap longer than this between two polls of the runner's 0.1 s loop means the runner
@@ -378,9 +387,9 @@ def run_experiment(
     log : file, optional
         Where progress lines go (e.g. ``sys.stderr``); None for silence.
     extra_subscribers : int
-        Subscribers of the sample topics besides the rig's own (e.g. a live
-        identification node): added to every node's ``min_subscribers`` so no sample is
-        published before they are matched.
+        Subscribers of the block topics besides the rig's own (e.g. a live
+        identification node): added to the ``min_subscribers`` of the block publishers
+        (:data:`BLOCK_PUBLISHERS`) so no block is published before they are matched.
     plant_file : path, optional
         Plant file (``sim_plant.plant_file``) the plant node simulates instead of the
         built-in wafer stage (its parameter ``plant_file``); its sample time and axes
@@ -440,7 +449,8 @@ def run_experiment(
         raise ExperimentError(f"extra_subscribers must be >= 0, got {extra_subscribers}")
     for name, base in _MIN_SUBSCRIBERS.items():
         given = node_params.get(name, {}).get("ros__parameters", {}).get("min_subscribers", base)
-        overrides[name].append(f"min_subscribers:={int(given) + extra_subscribers}")
+        extra = extra_subscribers if name in BLOCK_PUBLISHERS else 0
+        overrides[name].append(f"min_subscribers:={int(given) + extra}")
     procs: dict[str, NodeProcess] = {}
 
     def say(text: str) -> None:

@@ -70,19 +70,22 @@ TOPIC_R2 = _topics.by_role("r2").name
 TOPIC_PLAN = _topics.by_role("plan").name
 TOPIC_CEXP = _topics.by_role("controller").name
 TOPIC_STATUS = _topics.by_role("status").name
+TOPIC_STAGE_BLOCK = _topics.by_role("stage_block").name
+TOPIC_EXCITATION_BLOCK = _topics.by_role("excitation_block").name
 
-#: One message per sample on these topics (index k from the stamp): y, u, r1, r2.
+#: One message per sample on these topics (index k from the stamp): y, u, r1, r2 (the rig
+#: publishes y and u; r1 and r2 only in bags of the per-sample rig).
 SAMPLE_TOPICS: tuple[str, ...] = tuple(t.name for t in _topics.SAMPLES)
 
 #: Every topic the recorder writes: name -> ROS type name.
 RECORDED_TOPICS: dict[str, str] = {t.name: t.msgtype for t in _topics.RECORDED}
 
-#: QoS each recorded topic is published with (written to the bag's offered_qos_profiles).
-TOPIC_QOS: dict[str, QoSProfile] = {t.name: profile(t.qos) for t in _topics.RECORDED}
+#: QoS each topic of the rig is published with (written to a bag's offered_qos_profiles).
+TOPIC_QOS: dict[str, QoSProfile] = {t.name: profile(t.qos) for t in _topics.TOPICS}
 
-#: QoS a listening reader subscribes each recorded topic with.
+#: QoS a listening reader subscribes each topic with.
 READER_QOS: dict[str, QoSProfile] = {
-    t.name: (LATCHED_QOS if t.is_latched else LISTENER_QOS) for t in _topics.RECORDED
+    t.name: (LATCHED_QOS if t.is_latched else LISTENER_QOS) for t in _topics.TOPICS
 }
 
 

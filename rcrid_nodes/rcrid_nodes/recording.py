@@ -17,7 +17,13 @@ from typing import Any
 
 import numpy as np
 
-from rcrid_nodes.cdr import JointStateLayout, decode_string, decode_xy_stamped_many, sample_time_ns
+from rcrid_nodes.cdr import (
+    BlockCodec,
+    JointStateLayout,
+    decode_string,
+    decode_xy_stamped_many,
+    sample_time_ns,
+)
 from rcrid_nodes.errors import (
     BagError,
     CdrError,
@@ -29,14 +35,27 @@ from rcrid_nodes.errors import (
     TruncatedBagWarning,
     WrongMessageTypeError,
 )
-from rcrid_nodes.topics import JOINT_STATE, RECORDED, SAMPLES, STRING, by_name, by_role
+from rcrid_nodes.topics import (
+    BLOCKS,
+    JOINT_STATE,
+    JOINT_TRAJECTORY,
+    SAMPLE_BAG,
+    SAMPLES,
+    STRING,
+    by_name,
+    by_role,
+)
 
 #: Sample topics of a bag written before JointState (two axes ``x, y``): topic ->
 #: (message type, ExperimentRecord field). From :data:`rcrid_nodes.topics.TOPICS`.
 SAMPLE_TOPICS: dict[str, tuple[str, str]] = {t.name: (str(t.legacy_type), t.role) for t in SAMPLES}
-#: Every topic the recorder writes, with its type in a bag written before JointState
-#: (design.md, "Topics"); the JointState bag's are :data:`rcrid_nodes.topics.RECORDED`.
-EXPERIMENT_TOPICS: dict[str, str] = {t.name: t.legacy_type or t.msgtype for t in RECORDED}
+#: Every topic of a per-sample bag, with its type in a bag written before JointState
+#: (design.md, "Topics"); the JointState bag's are :data:`rcrid_nodes.topics.SAMPLE_BAG`.
+EXPERIMENT_TOPICS: dict[str, str] = {t.name: t.legacy_type or t.msgtype for t in SAMPLE_BAG}
+#: Block topics of a block bag (the rig's since issue 12) -> the sample topics of their
+#: ``positions`` and ``effort`` (:attr:`rcrid_nodes.topics.Topic.carries`).
+BLOCK_TOPICS: dict[str, tuple[str, str]] = {
+    t.name: tuple(by_role(r).name for r in t.carries) for t in BLOCKS}  # type: ignore[misc]
 PLAN_TOPIC = by_role("plan").name
 #: Types of the sample topics in bags written before JointState.
 LEGACY_TYPES = frozenset(str(t.legacy_type) for t in SAMPLES)
@@ -162,6 +181,69 @@ def sample_decoder(label: Path, topic: str, msgtype: str, plan: Any) -> JointSta
     else:
         expected = f"{JOINT_STATE} (or {t.legacy_type} in a bag written before JointState)"
     raise WrongMessageTypeError(f"{label}: topic {topic} has type {msgtype}, expected {expected}")
+
+
+def block_decoder(label: Path, topic: str, msgtype: str, plan: Any) -> BlockCodec:
+    """The decoder of a block topic's messages for the plan's axes and sample time.
+
+    Raises
+    ------
+    WrongMessageTypeError
+        If the bag gives the topic another type than ``trajectory_msgs/msg/JointTrajectory``.
+    BagError
+        If the plan's sample time is not a whole number of nanoseconds.
+
+    """
+    if msgtype != JOINT_TRAJECTORY:
+        raise WrongMessageTypeError(f"{label}: topic {topic} has type {msgtype}, expected {JOINT_TRAJECTORY}")
+    try:
+        return BlockCodec(tuple(plan.axes), sample_time_ns(plan.sample_time))
+    except CdrError as exc:
+        raise BagError(f"{label}: topic {PLAN_TOPIC}: {exc}") from None
+
+
+def _check_blocks(label: Path, topic: str, k0: np.ndarray, points: np.ndarray) -> None:
+    """Raise on the first block that does not start where the one before it ended (from 0)."""
+    if k0.size == 0:
+        return
+    if k0[0] != 0:
+        raise SampleIndexError(f"{label}: topic {topic}: the first block starts at sample index "
+                               f"{k0[0]}, expected 0")
+    ends = k0 + points
+    bad = np.flatnonzero(k0[1:] != ends[:-1])
+    if bad.size:
+        i = int(bad[0]) + 1
+        a, b = int(ends[i - 1]), int(k0[i])
+        span = f"block {i} (sample indices {b}..{b + int(points[i]) - 1})"
+        if b > a:
+            missing = f"{a}" if b == a + 1 else f"{a}..{b - 1}"
+            what = f"gap: sample index {missing} missing before {span}"
+        else:
+            what = f"{span} repeats or goes back: the block before it ended at sample index {a - 1}"
+        raise SampleIndexError(f"{label}: topic {topic}: {what}")
+
+
+def _decode_blocks(
+    label: Path, topic: str, msgs: list[bytes], codec: BlockCodec
+) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of a block topic: ``(first, second)``, each ``(N, n)``, checked.
+
+    The blocks must run 0, 1, ... without a gap or an overlap and every value be finite
+    (the errors name the topic, the block and the sample index).
+    """
+    try:
+        k0, points, first, second = codec.decode_many(msgs)
+    except CdrError as exc:
+        raise BagError(f"{label}: topic {topic}: {exc}") from None
+    _check_blocks(label, topic, k0, points)
+    for role, values in zip(BLOCK_TOPICS[topic], (first, second), strict=True):
+        finite = np.isfinite(values).all(axis=1)
+        if not finite.all():
+            i = int(np.flatnonzero(~finite)[0])
+            raise NonFiniteSampleError(
+                f"{label}: topic {topic}: non-finite value {values[i].tolist()} of {role} at "
+                f"sample index {i}")
+    return first, second
 
 
 def _decode_samples(

@@ -1,4 +1,4 @@
-"""The rig's sample messages of one plan: a JointState layout per sample topic.
+"""The rig's messages of one plan: a JointState layout per sample topic, the block codec.
 
 docs/any_stage.md, "Messages of the rig": every sample topic carries
 ``sensor_msgs/msg/JointState``, one message per sample, ``name`` = the plan's axes,
@@ -13,8 +13,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from rcrid_nodes.cdr import JointStateLayout, sample_time_ns
-from rcrid_nodes.topics import SAMPLES
+from rcrid_nodes.cdr import BlockCodec, JointStateLayout, sample_time_ns
+from rcrid_nodes.topics import SAMPLES, block_samples
 
 
 class SampleCodecs:
@@ -34,6 +34,10 @@ class SampleCodecs:
         The same, by topic name.
     sample_time_ns : int
         The plan's ``Ts`` in whole nanoseconds (the stamp grid).
+    block : rcrid_nodes.cdr.BlockCodec
+        Encoder / decoder of ``/stage/block`` and ``/excitation/block`` (the plan's axes).
+    block_samples : int
+        Samples per block B (:func:`rcrid_nodes.topics.block_samples` of the plan's ``Ts``).
 
     Raises
     ------
@@ -51,3 +55,5 @@ class SampleCodecs:
         by_role = {t.role: JointStateLayout(axes, t.field, self.sample_time_ns) for t in SAMPLES}
         self.by_topic: dict[str, JointStateLayout] = {t.name: by_role[t.role] for t in SAMPLES}
         self.y, self.u, self.r1, self.r2 = (by_role[r] for r in ("y", "u", "r1", "r2"))
+        self.block = BlockCodec(axes, self.sample_time_ns)
+        self.block_samples = block_samples(plan.sample_time)

@@ -1,8 +1,10 @@
 """Lockstep plant node: the simulated stage on the ROS graph.
 
-Publishes ``y[k]`` on ``/stage/y`` and ``/clock`` (sim time ``k * Ts``), waits for ``u[k]`` on
-``/stage/u`` and only then steps the plant to ``k + 1`` (docs/design.md, "Lockstep
-protocol").  The axes, the sample time ``Ts``, the condition schedule and the number of
+Publishes ``y[k]`` on ``/stage/y``, waits for ``u[k]`` on ``/stage/u`` and only then steps
+the plant to ``k + 1`` (docs/design.md, "Lockstep protocol"); ``/clock`` (sim time
+``k * Ts``) goes out once per block of B samples (:func:`rcrid_nodes.topics.block_samples`)
+for ``use_sim_time`` listeners, not per sample: the loop carries only y and u.
+The axes, the sample time ``Ts``, the condition schedule and the number of
 samples come from the latched ``/experiment/plan``; the samples are
 ``sensor_msgs/JointState`` (docs/any_stage.md, "Messages of the rig").  The plant is the
 built-in wafer stage, or the user's plant file in the parameter ``plant_file``
@@ -54,7 +56,8 @@ PARAMETERS = (
     ParamSpec("disturbance_std", 0.02, "std of the white input force disturbance [N]; a "
               "plant file's own noise levels replace it", 0.0, 100.0),
     ParamSpec("seed", 0, "seed of the noise streams", 0, 2**31 - 1),
-    ParamSpec("min_subscribers", 3, "matched /stage/y subscriptions before y[0] is sent", 0, 64),
+    ParamSpec("min_subscribers", 1, "matched /stage/y subscriptions (the controller) before y[0] "
+              "is sent", 0, 64),
     ParamSpec("stall_timeout", 10.0, "max wait for u[k] before giving up [s]", 0.1, 3600.0),
     ParamSpec("start_timeout", 60.0, "max wait for the plan and the subscribers [s]", 0.1, 3600.0),
     ParamSpec("pipeline", True, "send y[k+1] before u[k] arrives when the plant has a one-sample "
@@ -230,7 +233,7 @@ class PlantNode(Node):
             raise ConfigError(f"plant_node: plan from {TOPIC_PLAN} rejected: {exc}") from exc
         pipelined = self._pipeline and sim.input_delayed
         plan, codecs = self._plan_obj, self._codecs
-        encode_y, ts_ns = codecs.y.encode, codecs.sample_time_ns
+        encode_y, ts_ns, b = codecs.y.encode, codecs.sample_time_ns, codecs.block_samples
         self.get_logger().info(
             f"lockstep start: {self._total} samples, axes {list(plan.axes)} at "
             f"{1.0 / plan.sample_time:g} Hz, {self._schedule}, plant "
@@ -248,13 +251,15 @@ class PlantNode(Node):
             beat(k)
             if k == 0 or not pipelined:
                 publish_y(encode_y(k, y))
-                publish_clock(encode_clock(k, ts_ns))
+                if k % b == 0:
+                    publish_clock(encode_clock(k, ts_ns))
             if pipelined and k + 1 < self._total:
                 # y[k+1] does not depend on u[k] (one-sample input delay): out before u[k]
                 # arrives, so controller and plant work on two samples at once
                 y = sim.next_output()
                 publish_y(encode_y(k + 1, y))
-                publish_clock(encode_clock(k + 1, ts_ns))
+                if (k + 1) % b == 0:
+                    publish_clock(encode_clock(k + 1, ts_ns))
             idle.reset()
             while not self._u:
                 if spin_once(0.05) == 0:

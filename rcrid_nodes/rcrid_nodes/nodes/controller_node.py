@@ -3,20 +3,26 @@
 Loads the discrete state-space controller in the ``controller_file`` parameter, or Cexp
 (``controller.cexp()`` for the plan's axes and sample time), checks that it is ``n x n``
 at the plan's ``Ts``, publishes its realization on the latched ``/controller/cexp`` and
-answers every ``y[k]`` with ``u[k]`` as soon as ``r1[k]`` and ``r2[k]`` are there.  The axes,
-``Ts`` and the number of samples come from the latched ``/experiment/plan``: the
-controller is published once the plan arrived.  After ``u[N-1]`` the node waits until its
-messages are acknowledged and exits 0.
+answers every ``y[k]`` (``/stage/y``, one JointState per sample) with ``u[k]`` (``/stage/u``)
+as soon as ``r1[k]`` and ``r2[k]`` are there: they come ahead of the loop in the
+excitation's blocks (``/excitation/block``), which the node buffers.  Every B samples it
+publishes the block of ``y`` and ``u`` it completed on ``/stage/block`` (docs/design.md,
+"Topics"): what the recorder, the identification node and the excitation's pacing take.
+The axes, ``Ts`` and the number of samples come from the latched ``/experiment/plan``: the
+controller is published once the plan arrived.  After ``u[N-1]`` and its block the node
+waits until its messages are acknowledged and exits 0.
 """
 
 from __future__ import annotations
 
 import sys
+from collections import deque
 
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
+from trajectory_msgs.msg import JointTrajectory
 
 from rcrid_nodes.cdr import encode_string
 from rcrid_nodes.controller import (
@@ -31,9 +37,9 @@ from rcrid_nodes.qos import (
     EXPERIMENT_QOS,
     LATCHED_QOS,
     TOPIC_CEXP,
+    TOPIC_EXCITATION_BLOCK,
     TOPIC_PLAN,
-    TOPIC_R1,
-    TOPIC_R2,
+    TOPIC_STAGE_BLOCK,
     TOPIC_U,
     TOPIC_Y,
 )
@@ -60,14 +66,14 @@ PARAMETERS = (
     ParamSpec("nominal_mass", 20.0, "moving mass per axis of the nominal rigid-body model "
               "(ZOH of 1/(m s^2), one sample delay) the controller must stabilise, and Cexp "
               "is designed on [kg]; 0: no check", 0.0, 1e6),
-    ParamSpec("min_subscribers", 2, "matched /stage/u subscriptions (plant, recorder) before "
-              "the first u is sent", 0, 64),
+    ParamSpec("min_subscribers", 2, "matched /stage/block subscriptions (recorder, excitation) "
+              "before the first u is sent (and /stage/u needs the plant)", 0, 64),
     ParamSpec("stall_timeout", 10.0, "max wait for y[k] / r[k] once running [s]", 0.1, 3600.0),
 )
 
 
 class ControllerNode(Node):
-    """Runs the feedback controller once per sample."""
+    """Runs the feedback controller once per sample; buffers r blocks, publishes y/u blocks."""
 
     def __init__(self) -> None:
         super().__init__("controller_node")
@@ -94,21 +100,23 @@ class ControllerNode(Node):
         self._plan = LatchedOnce("controller_node", TOPIC_PLAN)
         self._peers = RigPeers(self)
         self._u_pub = self.create_publisher(JointState, TOPIC_U, EXPERIMENT_QOS)
+        self._block_pub = self.create_publisher(JointTrajectory, TOPIC_STAGE_BLOCK, EXPERIMENT_QOS)
         self._loop = RawLoop(self)
         self._loop.subscribe(String, TOPIC_PLAN, LATCHED_QOS, self.on_plan)
         self._loop.subscribe(String, TOPIC_CEXP, LATCHED_QOS, self.on_cexp)
         self._loop.subscribe(JointState, TOPIC_Y, EXPERIMENT_QOS, self.on_y)
-        self._loop.subscribe(JointState, TOPIC_R1, EXPERIMENT_QOS, self.on_r1)
-        self._loop.subscribe(JointState, TOPIC_R2, EXPERIMENT_QOS, self.on_r2)
+        self._loop.subscribe(JointTrajectory, TOPIC_EXCITATION_BLOCK, EXPERIMENT_QOS,
+                             self.on_excitation_block)
         self._codecs: SampleCodecs | None = None
         self._total: int | None = None
-        self._y: dict[int, np.ndarray] = {}
-        self._r1: dict[int, np.ndarray] = {}
-        self._r2: dict[int, np.ndarray] = {}
+        self._y: deque[tuple[int, tuple[float, ...]]] = deque()  # y[k] not answered yet
+        self._r: deque[tuple[int, np.ndarray, np.ndarray]] = deque()  # (k0, r2, r1) blocks
+        self._r_k0, self._r_k1 = 0, 0  # samples of the reference block in use
+        self._r2 = self._r1 = np.zeros((0, 0))
         self._foreign_cexp: list[bytes] = []  # /controller/cexp before our own was out
         self._early: list[tuple[str, bytes]] = []  # samples before the plan (other topic)
-        self._store = {TOPIC_Y: self._y, TOPIC_R1: self._r1, TOPIC_R2: self._r2}
-        self._next = {TOPIC_Y: 0, TOPIC_R1: 0, TOPIC_R2: 0}
+        self._next_y = 0  # index the next y must carry
+        self._next_r = 0  # first sample of the next reference block expected
         self._k = 0  # next u to compute
         self._heartbeat = Heartbeat("controller_node")
 
@@ -141,6 +149,8 @@ class ControllerNode(Node):
             sys_c = cexp(self._mass or 20.0, n_axes=plan.n_axes, sample_time=plan.sample_time)
         self._controller = DiscreteController(sys_c)
         self._codecs, self._total = SampleCodecs(plan), plan.total_samples
+        b, n = self._codecs.block_samples, plan.n_axes
+        self._y_block, self._u_block = np.empty((b, n)), np.empty((b, n))
         cexp_text = controller_to_json(sys_c, name=self._path or "Cexp")
         self._cexp.text = cexp_text
         self._cexp_pub.publish(encode_string(cexp_text))
@@ -148,7 +158,7 @@ class ControllerNode(Node):
             self._cexp.accept(other)
         early, self._early = self._early, []
         for topic, buf in early:  # samples that overtook the plan: decodable now
-            self._accept(topic, buf)
+            (self.on_y if topic == TOPIC_Y else self.on_excitation_block)(buf)
 
     def on_cexp(self, raw: bytes) -> None:
         """``/controller/cexp``: only our own controller may be there (else a fault)."""
@@ -157,55 +167,78 @@ class ControllerNode(Node):
             return
         self._cexp.accept(raw)
 
-    def _accept(self, topic: str, raw: bytes) -> None:
-        if self._codecs is None:  # the layout (axes, Ts) comes with the plan
-            self._early.append((topic, bytes(raw)))
-            return
-        k, values = self._codecs.by_topic[topic].decode(raw)
-        expected = self._next[topic]
-        if k != expected:
-            what = "duplicate or late" if k < expected else "gap: samples missing"
-            raise RigError(f"controller_node: {topic} delivered sample {k}, expected {expected} "
-                           f"({what})")
-        self._next[topic] = k + 1
-        self._store[topic][k] = np.array(values)
-
     def on_y(self, raw: bytes) -> None:
-        """Measured position ``y[k]``."""
-        self._accept(TOPIC_Y, raw)
+        """Measured position ``y[k]``: the next index, queued until answered."""
+        if self._codecs is None:  # the layout (axes, Ts) comes with the plan
+            self._early.append((TOPIC_Y, bytes(raw)))
+            return
+        k, values = self._codecs.y.decode(raw)
+        if k != self._next_y:
+            what = "duplicate or late" if k < self._next_y else "gap: samples missing"
+            raise RigError(f"controller_node: {TOPIC_Y} delivered sample {k}, expected "
+                           f"{self._next_y} ({what})")
+        self._next_y = k + 1
+        self._y.append((k, values))
 
-    def on_r1(self, raw: bytes) -> None:
-        """Force reference ``r1[k]``."""
-        self._accept(TOPIC_R1, raw)
+    def on_excitation_block(self, raw: bytes) -> None:
+        """A block of references ``r2`` (positions), ``r1`` (effort): buffered in order."""
+        if self._codecs is None:
+            self._early.append((TOPIC_EXCITATION_BLOCK, bytes(raw)))
+            return
+        k0, r2, r1 = self._codecs.block.decode(raw)
+        if k0 != self._next_r:
+            what = "duplicate or late" if k0 < self._next_r else "gap: samples missing"
+            raise RigError(f"controller_node: {TOPIC_EXCITATION_BLOCK} delivered a block from "
+                           f"sample {k0}, expected {self._next_r} ({what})")
+        self._next_r = k0 + len(r2)
+        self._r.append((k0, r2, r1))
 
-    def on_r2(self, raw: bytes) -> None:
-        """Position reference ``r2[k]``."""
-        self._accept(TOPIC_R2, raw)
-
-    def _u_subscribers(self) -> int:
-        """Matched ``/stage/u`` readers of this run (stale rig nodes left out)."""
-        raw = self._u_pub.get_subscription_count()
-        return raw if raw < self._min_subscribers else self._peers.count(TOPIC_U, raw)
+    def _subscribed(self) -> bool:
+        """``/stage/u`` has the plant and ``/stage/block`` its listeners (this run's)."""
+        raw_u = self._u_pub.get_subscription_count()
+        raw_b = self._block_pub.get_subscription_count()
+        if raw_u < 1 or raw_b < self._min_subscribers:
+            return False
+        return (self._peers.count(TOPIC_U, raw_u) >= 1
+                and self._peers.count(TOPIC_STAGE_BLOCK, raw_b) >= self._min_subscribers)
 
     def _compute_ready(self) -> None:
-        """Answer every sample for which y, r1 and r2 are all there (in order)."""
-        k = self._k
+        """Answer every queued ``y[k]`` whose references are there (in order)."""
+        k, ys = self._k, self._y
         step, encode_u, publish = self._controller.step, self._codecs.u.encode, self._u_pub.publish
-        while k in self._y and k in self._r1 and k in self._r2:
-            y, r1, r2 = self._y.pop(k), self._r1.pop(k), self._r2.pop(k)
-            publish(encode_u(k, r1 + step(r2 - y)))
+        b = self._codecs.block_samples
+        y_block, u_block = self._y_block, self._u_block
+        while ys:
+            if k >= self._r_k1:
+                if not self._r:
+                    break  # references not there yet
+                self._r_k0, self._r2, self._r1 = self._r.popleft()
+                self._r_k1 = self._r_k0 + len(self._r2)
+            i = k - self._r_k0
+            y = np.array(ys.popleft()[1])
+            u = self._r1[i] + step(self._r2[i] - y)
+            publish(encode_u(k, u))
+            j = k % b
+            y_block[j], u_block[j] = y, u
             k += 1
+            if j == b - 1 or k == self._total:
+                k0 = k - j - 1
+                self._block_pub.publish(self._codecs.block.encode(k0, y_block[:j + 1],
+                                                                  u_block[:j + 1]))
         self._k = k
 
     def _waiting_for(self) -> str:
         """Topics whose sample ``k`` has not arrived (comma separated)."""
-        return ",".join(t for t, n in self._next.items() if n <= self._k)
+        waiting = [TOPIC_Y] if self._next_y <= self._k else []
+        if self._next_r <= self._k:
+            waiting.append(TOPIC_EXCITATION_BLOCK)
+        return ",".join(waiting)
 
     def run(self, stop: StopRequest) -> bool:
         """Serve samples until ``u[N-1]`` is out; True when the run completed."""
         spin_once, beat = self._loop.spin_once, self._heartbeat.beat
         beat(-1, "start", force=True)
-        while self._total is None or self._u_subscribers() < self._min_subscribers:
+        while self._total is None or not self._subscribed():
             if stop.requested:
                 return False
             spin_once(0.02)  # y, r are queued (not lost) meanwhile
@@ -222,12 +255,12 @@ class ControllerNode(Node):
                 beat(self._k)
                 continue
             beat(self._k, self._waiting_for())
-            if self._next[TOPIC_Y] == 0:
+            if self._next_y == 0:
                 continue  # plant not started yet: no stall before the first sample
             if idle.waited() > self._stall_timeout:
                 raise RigError(f"controller_node: stall: waiting {self._stall_timeout} s for "
                                f"sample {self._k} on {self._waiting_for()}")
-        wait_acked((self._u_pub, self._cexp_pub), self._stall_timeout,
+        wait_acked((self._u_pub, self._block_pub, self._cexp_pub), self._stall_timeout,
                    lambda: beat(self._total, "ack"), "controller_node",
                    self._peers)
         self.get_logger().info(f"done: {self._total} samples")

@@ -1,9 +1,10 @@
 """Identification node: experiment topics in, the model set and its bounds out (issue 5).
 
-Subscribes (serialized, ``raw=True``) to the plan, the controller and the four sample
-topics, collects the run with :class:`~rcrid_nodes.collector.SampleCollector` (every index
-checked), and once the plan is complete runs :func:`rcrid_nodes.pipeline.identify` on the
-resulting :class:`~rcrid_nodes.record.ExperimentRecord` in a worker thread while the node keeps
+Subscribes (serialized, ``raw=True``) to the plan, the controller and the two block
+topics (``/stage/block``: y, u; ``/excitation/block``: r2, r1; one message per 0.1 s of
+samples, never the per-sample loop topics), collects the run with
+:class:`~rcrid_nodes.collector.SampleCollector` (every index checked), and once the plan
+is complete runs :func:`rcrid_nodes.pipeline.identify` on the resulting :class:`~rcrid_nodes.record.ExperimentRecord` in a worker thread while the node keeps
 spinning. Results go to latched topics (:mod:`rcrid_nodes.result_msgs`, documented in
 ``docs/results_format.md``) and to ``results_dir`` through ``Results.save``; the status is a
 ``diagnostic_msgs/DiagnosticArray`` on ``/rcrid/status``.
@@ -52,10 +53,10 @@ PARAMS = (
 #: Seconds between live-view updates (10 Hz).
 LIVE_PERIOD = 0.1
 
-#: Topic -> message type of every subscription: the plan, the controller and the four
-#: sample topics (:data:`rcrid_nodes.topics.TOPICS`).
+#: Topic -> message type of every subscription: the plan, the controller and the two
+#: block topics (:data:`rcrid_nodes.topics.TOPICS`).
 INPUT_TOPICS: dict[str, str] = {
-    t.name: t.msgtype for t in TOPICS if t.is_sample or t.name in (PLAN_TOPIC, CONTROLLER_TOPIC)
+    t.name: t.msgtype for t in TOPICS if t.is_block or t.name in (PLAN_TOPIC, CONTROLLER_TOPIC)
 }
 
 
@@ -69,7 +70,7 @@ class IdentificationNode(Node):
         self.collector = SampleCollector(self.params["source"])
         self.loop = RawLoop(self)
         for topic, msg_type in INPUT_TOPICS.items():
-            qos = LISTENER_QOS if by_name(topic).is_sample else LATCHED_QOS
+            qos = LISTENER_QOS if by_name(topic).is_block else LATCHED_QOS
             self.loop.subscribe(message_class(msg_type), topic, qos,
                                 lambda buf, t=topic: self.on_message(t, buf))
         self.status_pub = self.create_publisher(DiagnosticArray, result_msgs.TOPIC_STATUS, LATCHED_QOS)
@@ -230,18 +231,19 @@ class IdentificationNode(Node):
         self.publish_status()
 
     def check_publisher_types(self) -> None:
-        """Fail, naming it, when a sample topic is published with another message type.
+        """Fail, naming it, when an input topic is published with another message type.
 
-        DDS never matches publishers and subscriptions of different types, so a player
-        replaying a bag recorded before JointState (PointStamped / Vector3Stamped) would
-        leave this node waiting without a word; such a bag is analysed offline instead.
+        DDS never matches publishers and subscriptions of different types, so a publisher
+        of another type (another rig, an old tool) would leave this node waiting without a
+        word. Bags of every kind are replayed as blocks by ``player_node``.
         """
         for topic, msg_type in INPUT_TOPICS.items():
             others = sorted({i.topic_type for i in self.get_publishers_info_by_topic(topic)}
                             - {msg_type})
             if others:
                 self.fail(f"{topic} is published as {others[0]}, this node takes {msg_type} "
-                          "(a bag recorded before JointState? analyse it with `rcrid analyze`)")
+                          "(replay a bag with player_node, which publishes blocks, or analyse "
+                          "it with `rcrid analyze`)")
                 return
 
     def publish_status(self) -> None:

@@ -1,14 +1,17 @@
-"""Recorder node: every experiment topic, serialized as received, into a rosbag2 MCAP bag.
+"""Recorder node: the experiment's block topics, serialized as received, into a rosbag2 MCAP bag.
 
-Subscribes raw (``raw=True``) to ``/stage/y``, ``/stage/u``, ``/excitation/r1``,
-``/excitation/r2``, ``/clock`` with ``LISTENER_QOS`` (reliable, keep-all: a lagging
+Subscribes raw (``raw=True``) to the two block topics ``/stage/block`` (y, u) and
+``/excitation/block`` (r2, r1) with ``LISTENER_QOS`` (reliable, keep-all: a lagging
 recorder is never overwritten, the writers resend) and to the latched
-``/experiment/plan`` and ``/controller/cexp``; writes with
-:class:`rcrid_nodes.bag.BagWriter` to ``<output_dir>/<bag_name>/``.  The sample index of
-every message is checked (on the grid ``k * Ts`` of the plan's ``Ts``, from the latched
-plan; stamps that come before the plan are checked once it is there), so a dropped,
-duplicated or reordered sample is counted and reported (``/recorder/status``, the
-runner's status line), never silent.  SIGINT / SIGTERM finalise the bag (summary,
+``/experiment/plan`` and ``/controller/cexp`` (:data:`rcrid_nodes.topics.RECORDED`); the
+per-sample loop topics ``/stage/y`` and ``/stage/u`` are not recorded (the blocks carry
+the same samples). Writes with :class:`rcrid_nodes.bag.BagWriter` to
+``<output_dir>/<bag_name>/``, each block logged at its stamp ``k0 * Ts``.  The sample
+indices of every block are checked (its first index on the grid ``k * Ts`` of the plan's
+``Ts``, from the latched plan, following the previous block without a gap; blocks that
+come before the plan are checked once it is there), so a dropped, duplicated or
+reordered block is counted and reported (``/recorder/status``, the runner's status
+line), never silent.  SIGINT / SIGTERM finalise the bag (summary,
 ``metadata.yaml``); chunks are flushed at least every second, so a SIGKILL loses at most the last second.
 
 The runner gets one machine-readable line per status tick (:mod:`rcrid_nodes.runner_link`,
@@ -17,7 +20,6 @@ not stdout): ``RCRID_READY {json}`` once, then ``RCRID_STATUS {json}``.
 
 from __future__ import annotations
 
-import struct
 import sys
 import time
 from collections.abc import Callable
@@ -29,8 +31,8 @@ from rclpy.node import Node
 from rclpy.qos import ReliabilityPolicy
 
 from rcrid_nodes.bag import BagWriter
-from rcrid_nodes.cdr import decode_string, sample_time_ns
-from rcrid_nodes.errors import BagError, RcridError
+from rcrid_nodes.cdr import block_span, decode_string, sample_time_ns
+from rcrid_nodes.errors import BagError, CdrError, RcridError
 from rcrid_nodes.qos import (
     READER_QOS,
     RECORDED_TOPICS,
@@ -61,7 +63,6 @@ PARAMETERS = (
     ParamSpec("compression", "zstd", "MCAP chunk compression", choices=("zstd", "lz4", "none")),
 )
 
-_STAMP = struct.Struct("<iI")  # header.stamp (or Clock.clock) right after the encapsulation
 _LATCHED = tuple(t.name for t in RECORDED if t.is_latched)  # plan, controller
 #: Smallest sample-topic subscription depth accepted: 1 s of lag at 2.5 kHz.
 MIN_DEPTH = 2500
@@ -70,8 +71,9 @@ MIN_DEPTH = 2500
 class TopicTally:
     """Count and index check of one recorded topic.
 
-    The index of a stamp needs the plan's ``Ts``: stamps seen before it are kept
-    (``pending``) and checked by :meth:`set_sample_time`.
+    ``count`` is the samples received (a block counts its points), ``last`` the last
+    sample index. The index of a stamp needs the plan's ``Ts``: stamps seen before it are
+    kept (``pending``) and checked by :meth:`set_sample_time`.
     """
 
     __slots__ = ("count", "last", "faults", "first_fault", "conflict", "ts_ns", "pending")
@@ -85,11 +87,11 @@ class TopicTally:
         self.ts_ns = 0  # the plan's Ts [ns]; 0 before the plan arrived
         self.pending: list[int] = []
 
-    def stamp(self, t_ns: int) -> None:
-        """Check one sample stamp: the next index ``last + 1`` on the ``Ts`` grid."""
-        self.count += 1
+    def stamp(self, t_ns: int, points: int = 1) -> None:
+        """Check a stamp of ``points`` samples: first index ``last + 1`` on the ``Ts`` grid."""
+        self.count += points
         if not self.ts_ns:
-            self.pending.append(t_ns)
+            self.pending.append((t_ns, points))
             return
         k, rem = divmod(t_ns, self.ts_ns)
         if rem or k != self.last + 1:
@@ -97,15 +99,21 @@ class TopicTally:
             if not self.first_fault:
                 self.first_fault = (f"sample {k} after {self.last}" if not rem else
                                     f"stamp {t_ns} ns off the Ts grid ({self.ts_ns} ns)")
-        self.last = k
+        self.last = k + points - 1
+
+    def fault(self, what: str) -> None:
+        """Count a message that could not be checked (named in ``first_fault``)."""
+        self.faults += 1
+        if not self.first_fault:
+            self.first_fault = what
 
     def set_sample_time(self, ts_ns: int) -> None:
         """The plan's ``Ts`` arrived: check the stamps seen so far."""
         self.ts_ns = ts_ns
         pending, self.pending = self.pending, []
-        self.count -= len(pending)
-        for t_ns in pending:
-            self.stamp(t_ns)
+        self.count -= sum(m for _, m in pending)
+        for t_ns, m in pending:
+            self.stamp(t_ns, m)
 
     def as_dict(self) -> dict[str, object]:
         """JSON-safe summary."""
@@ -151,7 +159,8 @@ class RecorderNode(Node):
             handler = (self._latched_handler(topic) if topic in _LATCHED
                        else self._sample_handler(topic))
             self._loop.subscribe(message_class(type_name), topic, READER_QOS[topic], handler)
-        for topic, qos in TOPIC_QOS.items():  # lossless by construction, checked here
+        for topic in RECORDED_TOPICS:  # lossless by construction, checked here
+            qos = TOPIC_QOS[topic]
             if qos.reliability != ReliabilityPolicy.RELIABLE or (
                     topic not in _LATCHED and qos.depth < MIN_DEPTH):
                 raise ConfigError(f"recorder_node: {topic}: subscription QoS must be reliable "
@@ -160,16 +169,20 @@ class RecorderNode(Node):
         self.get_logger().info(f"recording {len(RECORDED_TOPICS)} topics to {self.bag_dir}")
 
     def _sample_handler(self, topic: str) -> Callable[[bytes], None]:
-        stamp, write, unpack = self._tally[topic].stamp, self._writer.write, _STAMP.unpack_from
+        tally, write = self._tally[topic], self._writer.write
 
-        def on_sample(raw: bytes) -> None:
-            # log time = the sample's own stamp k*Ts: the bag is in sim time, deterministic
-            sec, nanosec = unpack(raw, 4)
+        def on_block(raw: bytes) -> None:
+            # log time = the block's own stamp k0*Ts: the bag is in sim time, deterministic
+            try:
+                sec, nanosec, points = block_span(raw)
+            except CdrError as exc:
+                tally.fault(f"undecodable block: {exc}")
+                return
             t_ns = sec * 1_000_000_000 + nanosec
             write(topic, t_ns, raw)
-            stamp(t_ns)
+            tally.stamp(t_ns, points)
 
-        return on_sample
+        return on_block
 
     def _latched_handler(self, topic: str) -> Callable[[bytes], None]:
         """Plan / controller: recorded; a second, different message is a named conflict.
