@@ -4,7 +4,8 @@ Subscribes (serialized, ``raw=True``) to the plan, the controller and the two bl
 topics (``/stage/block``: y, u; ``/excitation/block``: r2, r1; one message per 0.1 s of
 samples, never the per-sample loop topics), collects the run with
 :class:`~rcrid_nodes.collector.SampleCollector` (every index checked), and once the plan
-is complete runs :func:`rcrid_nodes.pipeline.identify` on the resulting :class:`~rcrid_nodes.record.ExperimentRecord` in a worker thread while the node keeps
+is complete runs :func:`rcrid_nodes.pipeline.identify` on the resulting
+:class:`~rcrid_nodes.record.ExperimentRecord` in a worker thread while the node keeps
 spinning. Results go to latched topics (:mod:`rcrid_nodes.result_msgs`, documented in
 ``docs/results_format.md``) and to ``results_dir`` through ``Results.save``; the status is a
 ``diagnostic_msgs/DiagnosticArray`` on ``/rcrid/status``.
