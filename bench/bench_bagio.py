@@ -33,7 +33,7 @@ from rcrid_nodes.lti import TS_NS
 from rcrid_nodes.plan import plan_from_dict
 
 #: The rig's bag: JointState samples of the axes x, y (docs/any_stage.md).
-EXPERIMENT_TOPICS = {t.name: t.msgtype for t in topics.RECORDED}
+EXPERIMENT_TOPICS = {t.name: t.msgtype for t in topics.SAMPLE_BAG}
 LAYOUTS = {t.name: JointStateLayout(("x", "y"), str(t.field)) for t in topics.SAMPLES}
 
 PERIOD = 10_000

@@ -26,7 +26,7 @@ from rcrid_nodes.controller import cexp, controller_to_json
 from rcrid_nodes.errors import BagError, BagInputError, WrongMessageTypeError
 from rcrid_nodes.plan import Plan, plan_from_dict, plan_signal
 from rcrid_nodes.recording import sample_decoder
-from rcrid_nodes.topics import RECORDED, SAMPLES
+from rcrid_nodes.topics import SAMPLE_BAG, SAMPLES
 
 LEGACY = Path(__file__).parent / "data" / "legacy_xy_bag"
 HAS_AXES = hasattr(Plan, "n_axes")  # the n-axis plan of issue 11 (helper A1's plan.py)
@@ -89,7 +89,7 @@ def test_joint_state_bag_is_what_rosbags_reads(tmp_path):
     assert (bag / "b_0.mcap").read_bytes() == (per_message / "b_0.mcap").read_bytes()
     got: dict[str, list] = {t.name: [] for t in SAMPLES}
     with AnyReader([bag]) as reader:
-        assert {c.topic: c.msgtype for c in reader.connections} == {t.name: t.msgtype for t in RECORDED}
+        assert {c.topic: c.msgtype for c in reader.connections} == {t.name: t.msgtype for t in SAMPLE_BAG}
         for c, t, raw in reader.messages():
             if c.topic in got:
                 m = reader.deserialize(raw, c.msgtype)
@@ -105,7 +105,7 @@ def _bag_by_hand(d: Path, plan: Plan, names=("x", "y"), plan_first: bool = True)
     """A JointState bag written message by message (the recorder's way), plan first or last."""
     rec = make_record(plan)
     lay = {s.name: JointStateLayout(names, s.field) for s in SAMPLES}
-    with BagWriter(d, {t.name: t.msgtype for t in RECORDED}, chunk_size=2048) as w:
+    with BagWriter(d, {t.name: t.msgtype for t in SAMPLE_BAG}, chunk_size=2048) as w:
         latched = [("/experiment/plan", encode_string(plan.to_json())),
                    ("/controller/cexp", encode_string(controller_to_json(rec.controller)))]
         if plan_first:

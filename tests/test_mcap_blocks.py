@@ -54,9 +54,9 @@ from rcrid_nodes.mcap_blocks import (
     write_mcap,
 )
 from rcrid_nodes.plan import plan_from_dict
-from rcrid_nodes.topics import RECORDED, by_name
+from rcrid_nodes.topics import SAMPLE_BAG, by_name
 
-RIG_TOPICS = {t.name: t.msgtype for t in RECORDED}
+RIG_TOPICS = {t.name: t.msgtype for t in SAMPLE_BAG}
 
 FIELDS = {topic: field for topic, (_type, field) in SAMPLE_TOPICS.items()}
 # finite doubles that a lossy or re-rounding writer would change: signed zero, subnormals, extremes

@@ -25,10 +25,24 @@ def test_roles_and_names_are_one_table():
     for t in topics.TOPICS:
         assert by_role(t.role) is t and by_name(t.name) is t
         assert t.qos in topics.QOS
+    # docs/design.md, "Topics": the recorder writes the two blocks, plan and controller
     assert [t.name for t in topics.RECORDED] == [
+        "/stage/block", "/excitation/block", "/experiment/plan", "/controller/cexp"]
+    assert [t.name for t in topics.SAMPLE_BAG] == [
         "/clock", "/stage/y", "/stage/u", "/excitation/r1", "/excitation/r2",
         "/experiment/plan", "/controller/cexp"]
+    assert {t.name: t.carries for t in topics.BLOCKS} == {
+        "/stage/block": ("y", "u"), "/excitation/block": ("r2", "r1")}
+    assert all(t.msgtype == "trajectory_msgs/msg/JointTrajectory" for t in topics.BLOCKS)
     assert {t.role for t in topics.TOPICS if t.is_latched} == {"plan", "controller"}
+
+
+def test_block_length_is_a_tenth_of_a_second_of_samples():
+    assert topics.block_samples(4e-4) == 250
+    assert topics.block_samples(1e-3) == 100
+    assert topics.block_samples(1e-4) == 1000
+    assert topics.block_samples(25e-6) == 4000
+    assert topics.block_samples(0.1) == topics.block_samples(0.2) == 1
 
 
 def test_qos_module_is_derived_from_the_table():

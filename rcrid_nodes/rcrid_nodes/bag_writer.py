@@ -32,13 +32,14 @@ from rcrid_nodes.errors import BagError, BagExistsError, BagInputError, CdrError
 from rcrid_nodes.mcap_reader import METADATA_FILE, METADATA_VERSION
 from rcrid_nodes.record import ExperimentRecord
 from rcrid_nodes.recording import (
+    BLOCK_TOPICS,
     CONTROLLER_TOPIC,
     EXPERIMENT_TOPICS,
     PLAN_TOPIC,
     SAMPLE_TOPICS,
     STRING,
 )
-from rcrid_nodes.topics import QOS, RECORDED, SAMPLES, QosSpec
+from rcrid_nodes.topics import QOS, RECORDED, SAMPLE_BAG, SAMPLES, QosSpec, block_samples
 
 # --------------------------------------------------------------------------------------
 # QoS profiles as rosbag2 Jazzy records them (metadata version 9 spelling)
@@ -433,8 +434,9 @@ def write_record(
     compression: str | None = "zstd",
     qos: dict[str, str] | None = None,
     legacy: bool = False,
+    blocks: bool = False,
 ) -> Path:
-    """Write an experiment record as the rig's recorder would: one bag, every topic.
+    """Write an experiment record as a bag: per sample (issue 11), legacy, or in blocks.
 
     Plan and controller on their latched topics at log time 0, then per sample ``k`` the
     clock and the four sample topics stamped and logged at ``k * Ts`` (``Ts`` the plan's):
@@ -465,6 +467,11 @@ def write_record(
         Write the sample topics as bags were written before JointState: PointStamped
         (y, r2) and Vector3Stamped (u, r1), frame ``"stage"``, two axes (x, y). For tests
         and tools that need such a bag; :func:`~rcrid_nodes.bag.read_bag` reads both.
+    blocks : bool
+        Write the bag the rig's recorder writes since issue 12: ``/stage/block`` (y, u) and
+        ``/excitation/block`` (r2, r1) in blocks of
+        :func:`~rcrid_nodes.topics.block_samples` samples (:func:`write_block_record`);
+        ``skip`` then names block topics, and a skipped sample drops its whole block.
 
     Returns
     -------
@@ -486,6 +493,9 @@ def write_record(
     """
     from rcrid_nodes.mcap_blocks import Channel, Schema, write_mcap
 
+    if blocks:
+        return write_block_record(bag_dir, record, skip, chunk_size=chunk_size,
+                                  compression=compression, qos=qos)
     layout = _bag_layout(bag_dir, _record_topics(legacy), qos, compression)
     groups, group, row = _record_messages(layout, record, skip, legacy)
     schema_id = {msgtype: i + 1 for i, msgtype in enumerate(layout.definitions)}
@@ -522,7 +532,83 @@ def write_record(
 
 def _record_topics(legacy: bool) -> dict[str, str]:
     """Topic -> type of a record's bag: the table's, or those of a bag before JointState."""
-    return dict(EXPERIMENT_TOPICS) if legacy else {t.name: t.msgtype for t in RECORDED}
+    return dict(EXPERIMENT_TOPICS) if legacy else {t.name: t.msgtype for t in SAMPLE_BAG}
+
+
+def write_block_record(
+    bag_dir: str | os.PathLike[str],
+    record: ExperimentRecord,
+    skip: Collection[tuple[str, int]] = (),
+    **writer_options: Any,
+) -> Path:
+    """Write an experiment record as the rig's recorder does: the two block topics.
+
+    Plan and controller on their latched topics at log time 0, then per block of
+    :func:`~rcrid_nodes.topics.block_samples` samples (the last may be shorter) a
+    ``/excitation/block`` (r2 in ``positions``, r1 in ``effort``) and a ``/stage/block``
+    (y, u), each stamped and logged at ``k0 * Ts`` of its first sample
+    (:class:`rcrid_nodes.cdr.BlockLayout`). One :meth:`BagWriter.write` per block.
+
+    Parameters
+    ----------
+    bag_dir : path
+        Bag directory to create (must not hold a bag).
+    record : ExperimentRecord
+        Plan, controller and signals, ``k = 0 .. N-1``.
+    skip : collection of (topic, k)
+        Blocks to leave out (a lost message in tests): ``topic`` a block topic, ``k`` any
+        sample index of the block.
+    **writer_options
+        Passed to :class:`BagWriter` (``chunk_size``, ``compression``, ``qos``).
+
+    Raises
+    ------
+    BagInputError
+        If the signals are not ``(N, n)``, ``k`` is not ``0 .. N-1``, the sample time is not
+        whole nanoseconds, or a ``skip`` entry does not name a block topic.
+
+    """
+    from rcrid_nodes.cdr import BlockCodec, encode_string
+    from rcrid_nodes.controller import controller_to_json
+
+    where = Path(bag_dir)
+    plan = record.plan
+    axes = tuple(plan.axes)
+    try:
+        ts = sample_time_ns(plan.sample_time)
+        codec = BlockCodec(axes, ts)
+    except CdrError as exc:
+        raise BagInputError(f"{where}: record.plan: {exc}") from None
+    k = np.asarray(record.k)
+    n = k.size
+    if k.ndim != 1 or not np.array_equal(k, np.arange(n)):
+        raise BagInputError(f"{where}: record.k must be 0 .. N-1 for a block bag")
+    signals = {}
+    for topic in SAMPLE_TOPICS:
+        field = SAMPLE_TOPICS[topic][1]
+        signals[topic] = np.asarray(getattr(record, field), dtype=float)
+        if signals[topic].shape != (n, len(axes)):
+            raise BagInputError(f"{where}: record.{field} ({topic}) has shape "
+                                f"{signals[topic].shape}, expected ({n}, {len(axes)})")
+    b = block_samples(plan.sample_time)
+    dropped: dict[str, set[int]] = {t: set() for t in BLOCK_TOPICS}
+    for entry in skip:
+        if not (isinstance(entry, tuple) and len(entry) == 2 and entry[0] in BLOCK_TOPICS):
+            raise BagInputError(f"{where}: skip entry {entry!r}: not a (block topic, k) pair of "
+                                f"{list(BLOCK_TOPICS)}")
+        dropped[entry[0]].add(int(entry[1]) // b)
+    # the excitation's block comes before the controller's (it runs ahead of the loop)
+    order = sorted(BLOCK_TOPICS, key=lambda t: t != "/excitation/block")
+    with BagWriter(where, {t.name: t.msgtype for t in RECORDED}, **writer_options) as w:
+        w.write(PLAN_TOPIC, 0, encode_string(plan.to_json()))
+        w.write(CONTROLLER_TOPIC, 0, encode_string(controller_to_json(record.controller)))
+        for j, k0 in enumerate(range(0, n, b)):
+            for topic in order:
+                if j in dropped[topic]:
+                    continue
+                first, second = (signals[t][k0:k0 + b] for t in BLOCK_TOPICS[topic])
+                w.write(topic, k0 * ts, codec.encode(k0, first, second))
+    return where
 
 
 def _sample_layouts(

@@ -1,11 +1,17 @@
-"""Player node: replay a recorded bag onto its original topics, without loss (issue 5).
+"""Player node: replay a recorded bag onto the rig's topics, in blocks, without loss (issue 5).
 
-Reads the bag with :func:`rcrid_nodes.bag.iter_raw_messages` and publishes each message's
-recorded CDR bytes unchanged (``Publisher.publish(bytes)``), in log-time order, with the
-QoS the rig published it with (:data:`rcrid_nodes.qos.TOPIC_QOS`: plan and controller
-latched, sample streams reliable depth 5000). The recorded ``/clock`` is replayed too, so
-nodes with ``use_sim_time`` follow the bag's sim time (a bag without ``/clock`` gets one
-synthesized from the log times).
+A bag of the block rig (``/stage/block``, ``/excitation/block``) is read with
+:func:`rcrid_nodes.bag.iter_raw_messages` and each message's recorded CDR bytes are
+published unchanged (``Publisher.publish(bytes)``), in log-time order, with the QoS the rig
+published it with (:data:`rcrid_nodes.qos.TOPIC_QOS`: plan and controller latched, streams
+reliable depth 5000). A per-sample bag (JointState of issue 11, or PointStamped /
+Vector3Stamped of before) is read with :func:`rcrid_nodes.bag.read_bag` (every index
+checked; a bag that breaks the contract is refused naming the error) and published as the
+rig publishes it today: the plan and the controller (their recorded bytes), then the
+blocks of :func:`rcrid_nodes.topics.block_samples` samples, so the identification node and
+the live view take any bag. The recorded ``/clock`` is replayed too, so nodes with
+``use_sim_time`` follow the bag's sim time (a bag without ``/clock`` gets one synthesized
+from the log times).
 
 No loss: before starting, the player waits until every stream topic has
 ``wait_for_subscribers`` matched subscriptions. Each stream publisher is reliable with a
@@ -27,18 +33,22 @@ Parameters: ``bag``, ``rate``, ``wait_for_subscribers``, ``wait_timeout``, ``ack
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 
+import numpy as np
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
-from rcrid_nodes.bag import bag_info, iter_raw_messages
-from rcrid_nodes.cdr import encode_clock
+from rcrid_nodes.bag import bag_info, iter_raw_messages, read_bag
+from rcrid_nodes.cdr import BlockCodec, encode_clock, sample_time_ns
 from rcrid_nodes.errors import BagError
 from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_CLOCK, TOPIC_QOS, message_class
 from rcrid_nodes.rawio import ConfigError, ParamSpec, RigError, StopRequest, declare_checked, node_main
+from rcrid_nodes.recording import BLOCK_TOPICS, CONTROLLER_TOPIC, PLAN_TOPIC, SAMPLE_TOPICS
+from rcrid_nodes.topics import block_samples, by_name
 
 PARAMS = (
     ParamSpec("bag", "", "bag directory (or .mcap file) to replay"),
@@ -65,7 +75,20 @@ class PlayerNode(Node):
             raise ConfigError(f"player: parameter 'bag' = {bag!r}: {exc}") from exc
         self.publishers_by_topic: dict[str, Publisher] = {}
         latched: set[str] = set()
-        for topic, entry in self.info["topics"].items():
+        self.record = None  # a per-sample bag, replayed as blocks
+        topics = self.info["topics"]
+        if any(t in topics for t in SAMPLE_TOPICS) and not any(t in topics for t in BLOCK_TOPICS):
+            try:
+                self.record = read_bag(bag, check_excitation=False)
+            except (BagError, OSError) as exc:
+                raise ConfigError(f"player: parameter 'bag' = {bag!r}: {exc}") from exc
+            n_blocks = -(-self.record.n_samples // block_samples(self.record.sample_time))
+            topics = {t: {"type": topics[t]["type"], "count": topics[t]["count"]}
+                      for t in (PLAN_TOPIC, CONTROLLER_TOPIC)}
+            topics |= {t: {"type": by_name(t).msgtype, "count": n_blocks} for t in BLOCK_TOPICS}
+            if TOPIC_CLOCK in self.info["topics"]:
+                topics[TOPIC_CLOCK] = {"type": by_name(TOPIC_CLOCK).msgtype, "count": n_blocks + 1}
+        for topic, entry in topics.items():
             try:
                 msg_type = message_class(entry["type"])
             except ValueError as exc:
@@ -79,7 +102,7 @@ class PlayerNode(Node):
                 latched.add(topic)
         self.synth_clock = TOPIC_CLOCK not in self.publishers_by_topic
         if self.synth_clock:
-            depth = max(int(e["count"]) for e in self.info["topics"].values()) if self.info["topics"] else 1
+            depth = max(int(e["count"]) for e in topics.values()) if topics else 1
             self.publishers_by_topic[TOPIC_CLOCK] = self.create_publisher(
                 Clock, TOPIC_CLOCK, _keep_all_like(EXPERIMENT_QOS, depth))
         # latched topics reach late joiners anyway; /clock is for whoever wants sim time
@@ -94,7 +117,7 @@ class PlayerNode(Node):
         t_wall0 = time.monotonic()
         t_log0 = None
         last_clock = -1
-        for topic, log_ns, data in iter_raw_messages(self.params["bag"]):
+        for topic, log_ns, data in self.messages():
             if stop.requested:
                 return False
             if t_log0 is None:
@@ -118,6 +141,34 @@ class PlayerNode(Node):
         )
         print(f"RCRID_PLAYER_DONE {self.published} {elapsed:.3f}", flush=True)
         return True
+
+    def messages(self) -> Iterator[tuple[str, int, bytes]]:
+        """``(topic, log time, CDR bytes)`` to publish, in log-time order.
+
+        A block bag's recorded messages; for a per-sample bag the recorded plan and
+        controller, then per block the excitation's block (r2, r1), the controller's
+        (y, u) and, if the bag has ``/clock``, a clock at the block's first sample (and
+        one at the end).
+        """
+        if self.record is None:
+            yield from iter_raw_messages(self.params["bag"])
+            return
+        yield from iter_raw_messages(self.params["bag"], topics=[PLAN_TOPIC, CONTROLLER_TOPIC])
+        rec = self.record
+        ts = sample_time_ns(rec.sample_time)
+        codec, b = BlockCodec(tuple(rec.plan.axes), ts), block_samples(rec.sample_time)
+        signals = {"/stage/y": rec.y, "/stage/u": rec.u, "/excitation/r1": np.asarray(rec.r1),
+                   "/excitation/r2": np.asarray(rec.r2)}
+        clock = not self.synth_clock
+        n = rec.n_samples
+        for k0 in range(0, n, b):
+            if clock:
+                yield TOPIC_CLOCK, k0 * ts, encode_clock(k0, ts)
+            for topic in ("/excitation/block", "/stage/block"):
+                first, second = (signals[t][k0:k0 + b] for t in BLOCK_TOPICS[topic])
+                yield topic, k0 * ts, codec.encode(k0, first, second)
+        if clock:
+            yield TOPIC_CLOCK, n * ts, encode_clock(n, ts)
 
     def wait_for_subscribers(self, stop: StopRequest) -> bool:
         """Block until each stream topic has ``wait_for_subscribers`` matched subscriptions."""
