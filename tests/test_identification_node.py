@@ -1,7 +1,8 @@
 """Identification node + player as processes: replayed results equal the offline ones.
 
 The reference bag is written in the test session with BagWriter from the offline closed
-loop of sim_plant (same messages the rig records), for a mini plan of 9000 samples: two
+loop of sim_plant (the block bag the rig records: /stage/block, /excitation/block), for a
+mini plan of 9000 samples: two
 identification experiments (r1_x, r1_y) and two validation experiments on another
 operating condition. The player replays it at full speed to the identification node; a
 third process collects the latched result topics. Everything published must equal
@@ -86,16 +87,17 @@ node.destroy_node(); rclpy.try_shutdown()
 
 
 def write_reference_bag(bag_dir: Path, plan_path: Path, drop: tuple[str, int] | None = None) -> None:
-    """Write the bag the rig would record for ``plan_path``, from the offline closed loop.
+    """Write the block bag the rig would record for ``plan_path``, from the offline closed loop.
 
-    ``drop = (topic, k)`` leaves sample ``k`` of ``topic`` out (a lost message).
+    ``drop = (block topic, k)`` leaves the block holding sample ``k`` out (a lost message).
     """
-    write_record(bag_dir, simulated_record(load_plan(plan_path)), skip={drop} if drop else ())
+    write_record(bag_dir, simulated_record(load_plan(plan_path)), skip={drop} if drop else (),
+                 blocks=True)
 
 
 @pytest.fixture(scope="module")
 def reference_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A short reference bag (mini plan, 9000 samples, 45 002 messages)."""
+    """A short reference bag (mini plan, 9000 samples, 2 x 36 blocks + plan + controller)."""
     d = tmp_path_factory.mktemp("reference")
     plan_path = d / "mini_plan.yaml"
     plan_path.write_text(yaml.safe_dump(MINI_PLAN))
@@ -171,14 +173,15 @@ def test_lost_sample_is_an_error_and_nothing_is_published(tmp_path: Path, ros_en
     plan_path = tmp_path / "plan.yaml"
     plan_path.write_text(yaml.safe_dump(MINI_PLAN))
     bag = tmp_path / "gap"
-    write_reference_bag(bag, plan_path, drop=("/stage/u", 1234))
+    write_reference_bag(bag, plan_path, drop=("/stage/block", 1234))
     code, err, result, topics, statuses = _replay(bag, tmp_path, ros_env, timeout=120)
     assert code == 1
     assert result is None and topics == [], f"results published despite the gap: {topics}"
     level, values, message = statuses[-1]
     assert level == 2 and values["state"] == "error"
-    assert "/stage/u" in message and "1234" in message, message
-    assert "/stage/u" in err and "1234" in err
+    want = "/stage/block: samples 1000..1249 missing"
+    assert want in message, message
+    assert want in err, err
 
 
 @pytest.mark.parametrize(("n", "ts"), [(1, 1e-3), (3, 1e-4)])
@@ -228,33 +231,41 @@ def test_identification_node_does_not_import_the_cli(tmp_path: Path) -> None:
     assert res.returncode == 0, res.stderr
 
 
-def test_a_replayed_bag_of_the_old_message_types_is_named(tmp_path: Path, ros_env: dict[str, str]) -> None:
-    """A bag of PointStamped / Vector3Stamped replayed to the node: named error, not silence.
+#: Publishes sensor_msgs/JointState on /stage/block (another rig's type) until killed.
+WRONG_TYPE_PUBLISHER = r"""
+import time
+import rclpy
+from sensor_msgs.msg import JointState
+rclpy.init()
+node = rclpy.create_node("old_tool")
+pub = node.create_publisher(JointState, "/stage/block", 10)
+while True:
+    pub.publish(JointState())
+    time.sleep(0.1)
+"""
 
-    DDS never matches a JointState subscription with a PointStamped publisher; the node
+
+def test_a_block_topic_of_another_type_is_named(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    """A publisher of another type on a block topic: named error, not silence.
+
+    DDS never matches a JointTrajectory subscription with a JointState publisher; the node
     sees the other type in the ROS graph and fails, naming it.
     """
-    plan_path = tmp_path / "plan.yaml"
-    plan_path.write_text(yaml.safe_dump(MINI_PLAN))
-    bag = tmp_path / "legacy"
-    write_record(bag, simulated_record(load_plan(plan_path)), legacy=True)
     node = subprocess.Popen(
         [str(VENV_BIN / "identification_node"), "--ros-args", "-p", f"results_dir:={tmp_path / 'live'}",
          "-p", "exit_when_done:=true", "-p", "status_period:=0.2"],
         env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    player = subprocess.Popen(
-        [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}",
-         "-p", "wait_timeout:=60.0"],
-        env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    other = subprocess.Popen([sys.executable, "-c", WRONG_TYPE_PUBLISHER], env=ros_env,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         _out, err = node.communicate(timeout=60)
     finally:
-        for p in (node, player):
+        for p in (node, other):
             if p.poll() is None:
                 p.kill()
     assert node.returncode == 1, err
-    assert "is published as geometry_msgs/msg/" in err and "sensor_msgs/msg/JointState" in err, err
-    assert "rcrid analyze" in err
+    assert "/stage/block is published as sensor_msgs/msg/JointState" in err, err
+    assert "trajectory_msgs/msg/JointTrajectory" in err and "player_node" in err, err
 
 
 def test_replayed_siso_1khz_results_equal_offline(tmp_path: Path, ros_env: dict[str, str]) -> None:

@@ -1,4 +1,9 @@
-"""Player node: a bag replayed to a subscriber process arrives whole, in order, bytes equal."""
+"""Player node: a bag replayed to a subscriber process arrives whole, in order, bytes equal.
+
+A block bag (the rig's) is replayed byte for byte; a per-sample bag (JointState of issue
+11, PointStamped / Vector3Stamped of before) arrives as the rig's blocks, values equal to
+the bag's record.
+"""
 
 from __future__ import annotations
 
@@ -12,9 +17,8 @@ import numpy as np
 import pytest
 
 from rcrid_nodes.bag import BagWriter, iter_raw_messages
-from rcrid_nodes.cdr import DEFAULT_SAMPLE_TIME_NS, JointStateLayout, encode_clock, encode_string
+from rcrid_nodes.cdr import DEFAULT_SAMPLE_TIME_NS, BlockCodec, encode_clock, encode_string
 from rcrid_nodes.qos import RECORDED_TOPICS
-from rcrid_nodes.topics import SAMPLES
 
 VENV_BIN = Path(sys.executable).parent
 
@@ -51,19 +55,20 @@ loop.close(); node.destroy_node(); rclpy.try_shutdown()
 
 def write_small_bag(bag_dir: Path, n: int, ts_ns: int = DEFAULT_SAMPLE_TIME_NS,
                     axes: tuple[str, ...] = ("x", "y")) -> None:
-    """A bag shaped like a rig recording: plan and controller latched, 4 JointState streams
-    (``axes``, stamps ``k * ts_ns``) + clock."""
+    """A block bag shaped like a rig recording: plan and controller latched, the two block
+    topics (``axes``) and a clock, ``n`` messages each: blocks of one sample (stamps
+    ``k * ts_ns``), so a stream outgrows a reader's queue depth (5000)."""
     rng = np.random.default_rng(7)
-    layouts = [JointStateLayout(axes, t.field, ts_ns) for t in SAMPLES]
-    with BagWriter(bag_dir, dict(RECORDED_TOPICS)) as w:
+    codec = BlockCodec(axes, ts_ns)
+    with BagWriter(bag_dir, {**RECORDED_TOPICS, "/clock": "rosgraph_msgs/msg/Clock"}) as w:
         w.write("/experiment/plan", 0, encode_string('{"name": "player-test"}'))
         w.write("/controller/cexp", 0, encode_string('{"name": "C"}'))
         values = rng.standard_normal((n, 4, len(axes)))
         for k in range(n):
             t = k * ts_ns
             w.write("/clock", t, encode_clock(k, ts_ns))
-            for j, (topic, layout) in enumerate(zip(SAMPLES, layouts, strict=True)):
-                w.write(topic.name, t, layout.encode(k, values[k, j]))
+            w.write("/excitation/block", t, codec.encode(k, values[k:k + 1, 0], values[k:k + 1, 1]))
+            w.write("/stage/block", t, codec.encode(k, values[k:k + 1, 2], values[k:k + 1, 3]))
 
 
 def _run_replay(
@@ -71,7 +76,7 @@ def _run_replay(
 ) -> tuple[list, list, str]:
     bag = tmp_path / f"bag_rate{rate}"
     write_small_bag(bag, n)
-    expected = list(iter_raw_messages(bag))
+    expected = [m for m in iter_raw_messages(bag) if m[0] != "/clock"]  # not subscribed
     out = tmp_path / f"received_{rate}.pkl"
     sub = subprocess.Popen(
         [sys.executable, "-c", SUBSCRIBER, str(out), str(len(expected)), "60", str(stall)],
@@ -116,7 +121,7 @@ def _rtps_padded(data: bytes) -> bytes:
 
 
 def test_player_as_fast_as_possible_loses_nothing(tmp_path: Path, ros_env: dict[str, str]) -> None:
-    # 5 x 8000 + 2 messages while the subscriber does not take any for 1.5 s: more than its
+    # 2 x 8000 + 2 messages while the subscriber does not take any for 1.5 s: more than its
     # queue depth (5000) per topic piles up, and still nothing may be lost
     expected, received, how = _run_replay(tmp_path, ros_env, 8000, rate=0.0, stall=1.5)
     _check_lossless(expected, received)
@@ -129,7 +134,7 @@ def test_player_real_time_rate(tmp_path: Path, ros_env: dict[str, str]) -> None:
     bag = tmp_path / "rt"
     write_small_bag(bag, n, ts_ns, axes=("x",))
     out = tmp_path / "rt.pkl"
-    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(out), str(5 * n + 2), "30", "0"],
+    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(out), str(2 * n + 2), "30", "0"],
                            env=ros_env, stdout=subprocess.PIPE, text=True)
     try:
         assert sub.stdout.readline().strip() == "READY"
@@ -143,10 +148,71 @@ def test_player_real_time_rate(tmp_path: Path, ros_env: dict[str, str]) -> None:
         if sub.poll() is None:
             sub.kill()
     _done, count, seconds = player.stdout.split()[-3:]
-    assert int(count) == 5 * n + 2
+    assert int(count) == 3 * n + 2  # the clock too
     assert float(seconds) >= (n - 1) * ts_ns * 1e-9 * 0.98
     with out.open("rb") as fh:
-        _check_lossless(list(iter_raw_messages(bag)), pickle.load(fh))
+        _check_lossless([m for m in iter_raw_messages(bag) if m[0] != "/clock"], pickle.load(fh))
+
+
+@pytest.mark.parametrize("legacy", [False, True], ids=["joint_state", "legacy_xy"])
+def test_a_per_sample_bag_is_replayed_as_blocks(tmp_path: Path, ros_env: dict[str, str],
+                                               legacy: bool) -> None:
+    """JointState (issue 11) and PointStamped bags reach a listener as the rig's blocks."""
+    from conftest import simulated_record
+    from test_identification_node import MINI_PLAN
+
+    from rcrid_nodes.bag import read_bag, write_record
+    from rcrid_nodes.plan import plan_from_dict
+
+    bag = write_record(tmp_path / "per_sample", simulated_record(plan_from_dict(MINI_PLAN)),
+                       legacy=legacy)
+    record = read_bag(bag)
+    n_blocks = -(-record.n_samples // 250)
+    out = tmp_path / "blocks.pkl"
+    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(out), str(2 * n_blocks + 2),
+                            "60", "0"], env=ros_env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert sub.stdout.readline().strip() == "READY"
+        player = subprocess.run(
+            [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}", "-p", "rate:=0.0"],
+            env=ros_env, capture_output=True, text=True, timeout=120)
+        assert player.returncode == 0, player.stderr
+        assert sub.wait(timeout=90) == 0
+    finally:
+        if sub.poll() is None:
+            sub.kill()
+    with out.open("rb") as fh:
+        received = pickle.load(fh)
+    latched = {t: b for t, _, b in iter_raw_messages(bag, topics=["/experiment/plan",
+                                                                 "/controller/cexp"])}
+    codec = BlockCodec(tuple(record.plan.axes), DEFAULT_SAMPLE_TIME_NS)
+    got: dict[str, list] = {"/stage/block": [], "/excitation/block": []}
+    for topic, data in received:
+        if topic in latched:
+            assert data == _rtps_padded(latched[topic]), topic
+        else:
+            got[topic].append(codec.decode(data))
+    for topic, fields in (("/stage/block", ("y", "u")), ("/excitation/block", ("r2", "r1"))):
+        assert len(got[topic]) == n_blocks, topic
+        assert [k0 for k0, _, _ in got[topic]] == list(range(0, record.n_samples, 250))
+        for j, field in enumerate(fields):
+            values = np.concatenate([block[1 + j] for block in got[topic]])
+            np.testing.assert_array_equal(values, np.asarray(getattr(record, field)), err_msg=field)
+
+
+def test_player_refuses_a_per_sample_bag_with_a_gap(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    from conftest import simulated_record
+    from test_identification_node import MINI_PLAN
+
+    from rcrid_nodes.bag import write_record
+    from rcrid_nodes.plan import plan_from_dict
+
+    bag = write_record(tmp_path / "gap", simulated_record(plan_from_dict(MINI_PLAN)),
+                       skip={("/stage/u", 1234)})
+    player = subprocess.run([str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}"],
+                            env=ros_env, capture_output=True, text=True, timeout=60)
+    assert player.returncode == 2, player.stderr
+    assert "/stage/u" in player.stderr and "1234" in player.stderr, player.stderr
 
 
 def test_player_names_a_missing_bag(tmp_path: Path, ros_env: dict[str, str]) -> None:

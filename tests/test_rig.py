@@ -1,8 +1,8 @@
 """The lockstep rig through real node processes over DDS (short plan, a few thousand samples).
 
 - determinism and no loss: y, u, r1, r2 in the bag equal the independent offline closed-loop
-  simulation (``sim_plant.model.simulate_closed_loop``) to 1e-9 relative, every topic's
-  sample index runs 0..N-1 (``/clock`` 0..N);
+  simulation (``sim_plant.model.simulate_closed_loop``) to 1e-9 relative, the blocks of
+  both block topics cover the sample indices 0..N-1 once each, in order;
 - the bag opens with rosbags' AnyReader and with mcap's reader, counts agree with
   metadata.yaml;
 - faults: a node killed mid-run or stopped (stall) is named by the runner, which fails;
@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import signal
-import struct
 import subprocess
 import sys
 import warnings
@@ -26,6 +25,7 @@ import yaml
 from conftest import _claim_domain, _release_domain
 
 from rcrid_nodes.bag import iter_raw_messages, read_bag
+from rcrid_nodes.cdr import block_span
 from rcrid_nodes.errors import BagWarning
 from rcrid_nodes.experiment import (
     ExperimentError,
@@ -37,6 +37,7 @@ from rcrid_nodes.experiment import (
 from rcrid_nodes.lti import TS_NS
 from rcrid_nodes.plan import load_plan, plan_signal
 from rcrid_nodes.qos import RECORDED_TOPICS
+from rcrid_nodes.topics import block_samples
 from sim_plant.model import NoiseConfig, simulate_closed_loop
 
 SHORT_PLAN = config_path("short_plan.yaml")
@@ -66,6 +67,17 @@ def _mcap_messages(bag: Path) -> dict[str, list[bytes]]:
     return out
 
 
+def _block_indices(blocks: list[bytes], ts_ns: int = TS_NS) -> np.ndarray:
+    """The sample indices the blocks cover, block after block (from their stamps and sizes)."""
+    out = []
+    for b in blocks:
+        sec, nanosec, m = block_span(b)
+        k0, rem = divmod(sec * 1_000_000_000 + nanosec, ts_ns)
+        assert rem == 0, "stamp off the Ts grid"
+        out.append(np.arange(k0, k0 + m))
+    return np.concatenate(out) if out else np.zeros(0, int)
+
+
 def test_bag_equals_offline_closed_loop(rig_run) -> None:
     rec = read_bag(rig_run.bag_dir)
     plan = load_plan(SHORT_PLAN)
@@ -89,15 +101,14 @@ def test_every_topic_contiguous(rig_run) -> None:
     n = load_plan(SHORT_PLAN).total_samples
     msgs = _mcap_messages(rig_run.bag_dir)
     assert set(msgs) == set(RECORDED_TOPICS)
+    assert set(msgs) == {"/stage/block", "/excitation/block", "/experiment/plan",
+                         "/controller/cexp"}  # docs/design.md, "Topics"
     for topic, data in msgs.items():
         if topic in ("/experiment/plan", "/controller/cexp"):
             assert len(data) == 1, topic
             continue
-        ns = np.array([sec * 1_000_000_000 + nsec for sec, nsec in
-                       (struct.unpack_from("<iI", d, 4) for d in data)])
-        assert np.all(ns % TS_NS == 0), topic
-        expected = np.arange(n + 1 if topic == "/clock" else n)
-        np.testing.assert_array_equal(ns // TS_NS, expected, err_msg=topic)
+        assert len(data) == -(-n // block_samples(4e-4)), topic  # blocks of 250 samples
+        np.testing.assert_array_equal(_block_indices(data), np.arange(n), err_msg=topic)
 
 
 def test_bag_opens_with_rosbags_and_mcap(rig_run) -> None:
@@ -120,15 +131,15 @@ def test_bag_opens_with_rosbags_and_mcap(rig_run) -> None:
     assert dict(rb_counts) == meta_counts == mcap_counts
     assert sum(meta_counts.values()) == info["message_count"]
     n = load_plan(SHORT_PLAN).total_samples
-    assert meta_counts["/stage/y"] == n
+    assert meta_counts["/stage/block"] == -(-n // block_samples(4e-4))
 
 
 #: The fault is injected after this many samples: past the end of the first experiment
-#: (1000 samples) by more than the ~100 samples in flight, so the bag always holds a
-#: complete experiment; a SIGKILLed recorder also loses its chunk in progress (about 570
-#: samples), so it is killed later.
-FAULT_AT = 1200
-FAULT_AT_RECORDER_KILLED = 1800
+#: (1000 samples) by more than a block of 250 samples in flight, so the bag always holds a
+#: complete experiment; a SIGKILLed recorder also loses what it wrote since its last
+#: flush (at most its status period, 0.5 s: up to ~2000 samples), so it is killed later.
+FAULT_AT = 1500
+FAULT_AT_RECORDER_KILLED = 4000
 
 
 def _long_plan(tmp_path: Path) -> Path:
@@ -195,15 +206,14 @@ def test_runner_names_faulty_node(tmp_path: Path, ros_domain: int, node: str, si
         info = bag_info(run.bag_dir)
         assert (run.bag_dir / "metadata.yaml").is_file() and info["complete"]
         assert info["metadata_counts"] == {t: d["count"] for t, d in info["topics"].items()}
-        stamps = [struct.unpack_from("<iI", b, 4) for _, _, b in
-                  iter_raw_messages(run.bag_dir, topics=["/stage/y"], allow_truncated=True)]
-        k = np.array([(sec * 10**9 + ns) // TS_NS for sec, ns in stamps])
+        k = _block_indices([b for _, _, b in iter_raw_messages(
+            run.bag_dir, topics=["/stage/block"], allow_truncated=True)])
         assert k.size > 0 and np.array_equal(k, np.arange(k.size))
     elif node == "recorder_node":
         # SIGKILL: no summary, no metadata.yaml, but every completed chunk reads back
         with pytest.warns(UserWarning):
             ys = [m for m in iter_raw_messages(run.bag_dir / "fault_0.mcap",
-                                               topics=["/stage/y"], allow_truncated=True)]
+                                               topics=["/stage/block"], allow_truncated=True)]
         assert len(ys) > 0
     else:
         # the recorder was stopped cleanly: the partial bag is complete and consistent
@@ -441,10 +451,10 @@ def test_user_plant_file_in_the_rig_equals_offline(tmp_path: Path, ros_domain: i
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * scale, err_msg=field)
     ts_ns = round(ts * 1e9)
     msgs = _mcap_messages(run.bag_dir)
-    for topic in ("/stage/y", "/stage/u", "/excitation/r1", "/excitation/r2"):
-        ns = np.array([sec * 1_000_000_000 + nsec for sec, nsec in
-                       (struct.unpack_from("<iI", d, 4) for d in msgs[topic])])
-        np.testing.assert_array_equal(ns, np.arange(n) * ts_ns, err_msg=topic)
+    for topic in ("/stage/block", "/excitation/block"):  # blocks of 0.1 s at every Ts
+        assert len(msgs[topic]) == -(-n // block_samples(ts)), topic
+        np.testing.assert_array_equal(_block_indices(msgs[topic], ts_ns), np.arange(n),
+                                      err_msg=topic)
 
 
 def test_plant_that_does_not_fit_the_plan_is_refused() -> None:
