@@ -76,7 +76,7 @@ if what == "u":
     pubs = [(node.create_publisher(JointState, TOPIC_U, EXPERIMENT_QOS), bytes(raw))]
 # every rig node that reads the topic must have matched this publisher first, else the
 # recorder (matched long before) would report it before the node sees it
-readers = {TOPIC_PLAN: 4, TOPIC_CEXP: 2, TOPIC_U: 2}  # plan: recorder, plant, ctrl, exc
+readers = {TOPIC_PLAN: 4, TOPIC_CEXP: 2, TOPIC_U: 1}  # plan: recorder, plant, ctrl, exc; u: plant
 print("READY", flush=True)
 while not os.path.exists(go) or any(p.get_subscription_count() < readers[p.topic_name]
                                     for p, _ in pubs):
@@ -93,14 +93,16 @@ OLD_RIG = r"""
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
-from rcrid_nodes.qos import EXPERIMENT_QOS, TOPIC_R1, TOPIC_R2, TOPIC_U, TOPIC_Y
+from trajectory_msgs.msg import JointTrajectory
+from rcrid_nodes.qos import (EXPERIMENT_QOS, TOPIC_EXCITATION_BLOCK, TOPIC_STAGE_BLOCK, TOPIC_U,
+                             TOPIC_Y)
 rclpy.init()
 ex = SingleThreadedExecutor()
-subs = {"recorder_node": [(JointState, TOPIC_Y), (JointState, TOPIC_U),
-                          (JointState, TOPIC_R1), (JointState, TOPIC_R2)],
-        "controller_node": [(JointState, TOPIC_Y), (JointState, TOPIC_R1),
-                            (JointState, TOPIC_R2)],
-        "excitation_node": [(JointState, TOPIC_Y)]}
+subs = {"recorder_node": [(JointTrajectory, TOPIC_STAGE_BLOCK),
+                          (JointTrajectory, TOPIC_EXCITATION_BLOCK)],
+        "controller_node": [(JointState, TOPIC_Y), (JointTrajectory, TOPIC_EXCITATION_BLOCK)],
+        "excitation_node": [(JointTrajectory, TOPIC_STAGE_BLOCK)],
+        "plant_node": [(JointState, TOPIC_U)]}
 for name, topics in subs.items():
     n = rclpy.create_node(name)
     for t, topic in topics:

@@ -286,10 +286,12 @@ def _silent_node(procs: dict[str, NodeProcess], now: float, stall_timeout: float
     """Message naming a running node whose heartbeat stopped (hung or SIGSTOPped), or ''.
 
     ``resumed`` is when the runner last came back from being stopped itself (Ctrl-Z):
-    silence before then is not counted.
+    silence before then is not counted. A node that reported its run complete
+    (``RCRID_DONE``) is exiting, not hung: its DDS teardown may take a few seconds with
+    readers of another run matched; the run's own progress check still bounds it.
     """
     for name, proc in procs.items():
-        if proc.poll() is not None:
+        if proc.poll() is not None or proc.done:
             continue
         status, t = proc.latest()
         age = now - max(t if status is not None else proc.started, resumed)
