@@ -9,12 +9,17 @@ Rows (all measured in this run, same transport, same raw WaitSet loop as the nod
 - ``rig``: plant, controller, excitation and recorder as separate processes, free running,
   ``rcrid_nodes.experiment.run_experiment`` on a 10000-sample plan, without and with the
   plant's depth-two pipeline (``y[k+1]`` sent before ``u[k]`` arrives), and with a live
-  identification node listening (the common case, ``make demo``);
+  identification node listening (the common case, ``make demo``). Per sample the loop
+  carries two deliveries (``/stage/y`` plant -> controller, ``/stage/u`` back), like the
+  ping-pong; everything else moves in blocks of B = 250 samples (docs/design.md, "Topics"):
+  ``/excitation/block`` to controller, recorder and identification, ``/stage/block`` to
+  recorder, excitation and identification, i.e. 2 + 6/B deliveries per sample;
 - ``rig, user plant``: the same rig with a user plant file (``plant_file``) and a Cexp for
   it: one axis at 1 kHz and three axes at 10 kHz (``examples/plants``), samples per second
   (the Python lockstep loop's rate hardly depends on ``n`` or ``Ts``);
 - ``bagwriter``: BagWriter.write of pre-serialized messages in one process (no DDS);
-- ``recorder in rig``: messages the recorder wrote per second during the rig run.
+- ``recorder in rig``: block messages the recorder wrote per second during the rig run;
+- where the time goes: CPU of every node process per sample [us], for the rig runs.
 
 Usage: ``python -m bench rig`` (or ``python -m bench.bench_rig``).
 """
@@ -181,7 +186,7 @@ def _machine_busy() -> tuple[float, float]:
 
 def rig(domain_id: int, pipeline: bool = True, identification: bool = False
         ) -> tuple[float, float, int, dict[str, float], float]:
-    """RTF, recorder messages/s, samples, CPU share per node and machine load during the run.
+    """RTF, recorder block messages/s, samples, CPU share per node and machine load.
 
     ``pipeline``: the plant's depth-two pipeline (``pipeline`` parameter); ``identification``:
     a live identification node listens (started first, discovered by the rig).
@@ -193,7 +198,8 @@ def rig(domain_id: int, pipeline: bool = True, identification: bool = False
 
     def sample(p: Progress) -> None:
         try:
-            marks.append((time.monotonic(), {n: _cpu_seconds(pid) for n, pid in p.pids.items()},
+            marks.append((time.monotonic(), {n: _cpu_seconds(pid)
+                                             for n, pid in {**p.pids, **pids}.items()},
                           _machine_busy()))
         except OSError:
             pass
@@ -206,6 +212,7 @@ def rig(domain_id: int, pipeline: bool = True, identification: bool = False
         doc["plant_node"]["ros__parameters"]["pipeline"] = pipeline
         params.write_text(yaml.safe_dump(doc))
         listener = None
+        pids: dict[str, int] = {}
         if identification:
             listener = subprocess.Popen(
                 [str(Path(sys.executable).with_name("identification_node")), "--ros-args",
@@ -215,6 +222,7 @@ def rig(domain_id: int, pipeline: bool = True, identification: bool = False
             for line in listener.stdout:  # subscribed: the rig will wait for it
                 if "listening on" in line:
                     break
+            pids["identification"] = listener.pid
         try:
             run = run_experiment(plan, Path(tmp) / "bags" / "bench", domain_id=domain_id,
                                  params_file=params, progress=sample)
@@ -224,7 +232,10 @@ def rig(domain_id: int, pipeline: bool = True, identification: bool = False
                 listener.wait()
         if not run.ok:
             raise RuntimeError(run.error)
-        written = sum(v["count"] for v in run.final_status["topics"].values())
+        from rcrid_nodes.topics import block_samples
+
+        blocks = -(-run.samples_done // block_samples(BENCH_PLAN["sample_time"]))
+        written = 2 * blocks + 2  # the two block topics, plan, controller
     cpu: dict[str, float] = {}
     load = float("nan")
     if len(marks) >= 3:
@@ -278,8 +289,8 @@ def main() -> None:
     domain = 90 + os.getpid() % 10
     bare = pingpong(False, domain)
     with_rec = pingpong(True, domain)
-    rtf_serial = rig(domain, pipeline=False)[0]
-    rtf_ident = rig(domain, pipeline=True, identification=True)[0]
+    rtf_serial, _, _, cpu_serial, _ = rig(domain, pipeline=False)
+    rtf_ident, _, _, cpu_ident, load_ident = rig(domain, pipeline=True, identification=True)
     rtf, rec_rate, n, cpu, load = rig(domain)
     users = {name: rig_user_plant(domain, name) for name in USER_PLANTS}
     writer = bagwriter_rate()
@@ -297,7 +308,7 @@ def main() -> None:
         *((f"rig, user plant {name}, {s} samples", f"{rate:8.0f} /s",
            f"RTF {r:.2f} ({k} axes at {1e-3 / ts:g} kHz)")
           for name, (rate, r, s, k, ts) in users.items()),
-        ("recorder in rig (7 topics)", f"{rec_rate:8.0f} msg/s", ""),
+        ("recorder in rig (2 block topics + 2)", f"{rec_rate:8.1f} msg/s", ""),
         ("BagWriter.write, no DDS", f"{writer:8.0f} msg/s", ""),
     ]
     print(f"{'measurement':42s} {'rate':>14s}  note")
@@ -307,6 +318,15 @@ def main() -> None:
         shares = ", ".join(f"{k.removesuffix('_node')} {100 * v:.0f} %" for k, v in cpu.items())
         print(f"CPU during the rig run: {shares}; all processes on the machine "
               f"{load:.2f} of {cores} cores busy")
+    for label, r, shares in (("no pipeline", rtf_serial, cpu_serial), ("pipeline 2", rtf, cpu),
+                             ("+ live identification", rtf_ident, cpu_ident)):
+        if shares and r > 0:  # CPU seconds per second / samples per second
+            per = ", ".join(f"{k.removesuffix('_node')} {1e6 * v / (r * _FS):.0f}"
+                            for k, v in shares.items())
+            print(f"CPU per sample [us], rig {label}: {per} (total "
+                  f"{1e6 * sum(shares.values()) / (r * _FS):.0f}; wall {1e6 / (r * _FS):.0f})")
+    if load_ident == load_ident:
+        print(f"machine load during the run with identification: {load_ident:.2f} of {cores} cores")
     print(f"rig / bare ping-pong: {rtf * _FS / bare:.2f}; target RTF >= {TARGET_RTF}: "
           f"{'met' if rtf >= TARGET_RTF else 'NOT met'}")
     if rtf < TARGET_RTF:
@@ -316,8 +336,8 @@ def main() -> None:
             "the rig: the four rig processes and their DDS threads wait for a core on every "
             "sample" if saturated else
             "latency, not CPU: each sample is one plant -> controller -> plant round trip "
-            "through DDS plus the wake-ups of excitation and recorder (10 deliveries per "
-            "sample against 2 in the ping-pong)"))
+            "through DDS (2 deliveries per sample, as the ping-pong, plus 6 per block of "
+            "250 samples)"))
         if bare / _FS < TARGET_RTF:
             print(f"the bare ping-pong itself ({bare / _FS:.2f}) is below the target on this "
                   "machine now: the rig cannot beat its ceiling")
