@@ -15,6 +15,11 @@
   ``write_record_per_message`` (one ``BagWriter.write`` per message, the old path); runs
   interleaved, best of each, and the two bags checked byte-identical (target: >= 10x).
 
+- read, default plan (issue 12 item 5): ``read_bag`` of the same record (330k samples) as
+  the rig's block bag (``/stage/block`` + ``/excitation/block``, 2 x 1320 blocks) and as the
+  per-sample JointState bag of issue 11 (1.65 M messages), with the contract checks the
+  pipeline's "read" stage runs; both give the same arrays (checked).
+
 Each rate is the best of a few repeats (2 shared cores: the best is the least disturbed).
 """
 
@@ -147,6 +152,37 @@ def write_record_rows() -> None:
     verdict = "MET" if ratio >= WRITE_RECORD_TARGET else "NOT MET"
     print(f"{'write_record (mcap_blocks, vectorised)':<46} {t_new:>7.2f} {n / t_new:>12,.0f} "
           f"{ratio:>7.1f}x  target >= {WRITE_RECORD_TARGET:.0f}x: {verdict}")
+
+
+def read_default_rows() -> None:
+    """read_bag of the default plan: block bag against per-sample bag, same record."""
+    import numpy as np
+
+    from rcrid_nodes.bag import bag_info, write_record
+
+    rec = _default_record()
+    root = Path(tempfile.mkdtemp(prefix="bench_read_default_"))
+    try:
+        bags = {"per-sample JointState bag (issue 11)": write_record(root / "sample", rec),
+                "block bag (the rig's, issue 12)": write_record(root / "block", rec, blocks=True)}
+        rows = []
+        for name, bag in bags.items():
+            got = read_bag(bag)
+            for field in ("y", "u", "r1", "r2"):
+                np.testing.assert_array_equal(getattr(got, field), getattr(rec, field), err_msg=field)
+            for planned in (False, True):
+                t = _best(lambda b=bag, p=planned: read_bag(b, planned_reference=p), 3)
+                size = sum(f.stat().st_size for f in bag.glob("*.mcap"))
+                rows.append((name, planned, bag_info(bag)["message_count"], size, t))
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+    print(f"\nread_bag, default plan ({rec.n_samples} samples), best of 3; "
+          "planned_reference: r1 / r2 from the plan (what `rcrid analyze` reads)")
+    print(f"{'bag':<40} {'planned':>8} {'messages':>10} {'MB':>7} {'s':>7} {'ratio':>7}")
+    base = {p: t for name, p, _, _, t in rows if name.startswith("per-sample")}
+    for name, planned, count, size, t in rows:
+        print(f"{name:<40} {str(planned):>8} {count:>10,} {size / 1e6:>7.1f} {t:>7.3f} "
+              f"{base[planned] / t:>6.1f}x")
 
 
 def _mcap_file(bag: Path) -> Path:
@@ -297,6 +333,7 @@ def main() -> None:
     print(f"{'case':<46} {'msg/s':>12} {'ratio':>8}  note")
     for name, rate, ratio, note in rows:
         print(f"{name:<46} {rate:>12,.0f} {ratio:>7.1f}x  {note}")
+    read_default_rows()
     write_record_rows()
 
 

@@ -1242,11 +1242,16 @@ class BlockLayout:
         self._trailing = block_trailing_bytes(self.points)
         self.template = bytes(msg)
         kinds = np.array(kind, np.uint8)
-        self._checked = np.flatnonzero(kinds == _CONST)
-        self._expected = np.frombuffer(self.template, np.uint8)[self._checked]
+        # the bytes a decoder checks: template & mask == message & mask
+        self._mask = np.where(kinds == _CONST, 0xFF, 0).astype(np.uint8)
+        self._masked = np.frombuffer(self.template, np.uint8) & self._mask
         # byte positions of the values, (m * n * 8,) in sample-major, axis-minor order
         self._first = np.flatnonzero(kinds == _FIRST)
         self._second = np.flatnonzero(kinds == _SECOND)
+        # the same as float64 indices counted from byte 4 (values are 8-aligned from there)
+        self._first_f = (self._first[::8] - 4) // 8
+        self._second_f = (self._second[::8] - 4) // 8
+        self._floats = (self.size - 4) // 8
 
     def __repr__(self) -> str:
         return f"BlockLayout({self.names!r}, {self.points}, {self.sample_time_ns})"
@@ -1319,19 +1324,19 @@ class BlockLayout:
                 if not self.size <= len(b) <= self.size + self._trailing:
                     raise CdrError(f"message {i}: {self._why(b)}")
             return self._decode_each(bufs)
-        raw = np.frombuffer(b"".join(bufs), np.uint8).reshape(count, length)
-        ok = (raw[:, self._checked] == self._expected).all(axis=1)
-        stamp = np.ascontiguousarray(raw[:, 4:12]).view("<u4")
-        sec, nanosec = stamp[:, 0].view("<i4"), stamp[:, 1]
+        joined = b"".join(bufs)
+        raw = np.frombuffer(joined, np.uint8).reshape(count, length)[:, : self.size]
+        ok = ~((raw & self._mask) != self._masked).any(axis=1)
+        sec = np.ndarray((count,), "<i4", joined, 4, (length,))
+        nanosec = np.ndarray((count,), "<u4", joined, 8, (length,))
         k0, on_grid = _stamps_to_k(sec, nanosec, self.sample_time_ns)
         ok &= on_grid
         if not ok.all():
             i = int(np.flatnonzero(~ok)[0])
             raise CdrError(f"message {i}: {self._why(bufs[i])}")
         shape = (count, self.points, self.n)
-        first = np.ascontiguousarray(raw[:, self._first]).view("<f8").reshape(shape)
-        second = np.ascontiguousarray(raw[:, self._second]).view("<f8").reshape(shape)
-        return k0, first, second
+        floats = np.ndarray((count, self._floats), "<f8", joined, 4, (length, 8))
+        return k0, floats[:, self._first_f].reshape(shape), floats[:, self._second_f].reshape(shape)
 
     def _decode_each(self, bufs: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         parts = [self.decode_many([b]) for b in bufs]
