@@ -76,8 +76,10 @@ def _role(role: str, n: int, out: str = "") -> None:
 
     from rcrid_nodes.cdr import JointStateLayout
     from rcrid_nodes.qos import EXPERIMENT_QOS
-    from rcrid_nodes.rawio import RawLoop
+    from rcrid_nodes.rawio import RawLoop, tight_timer_slack
 
+    if os.environ.get("BENCH_TIMER_SLACK", "1") == "1":
+        tight_timer_slack()  # as every rig node (rawio.node_main): the same transport cost
     rclpy.init()
     node = Node(f"bench_{role}")
     loop = RawLoop(node)

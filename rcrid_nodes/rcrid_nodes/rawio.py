@@ -77,7 +77,10 @@ class RawLoop:
     The node's services (the parameter services ``ros2 param`` calls, and any other) are
     served by the same loop: they join the wait set at most every :data:`SERVICE_PERIOD`
     seconds, so a request waits at most that long plus one ``spin_once`` timeout while
-    the hot path pays one clock read per call (issue 12 item 1).
+    the hot path pays one clock read per call (issue 12 item 1). Subscriptions made with
+    ``rare=True`` (the latched plan and controller) join it on the same schedule: every
+    entity in the wait set costs the rmw's wait about 7 us per call (measured), and the
+    hot path waits once or twice per sample.
 
     Parameters
     ----------
@@ -94,6 +97,7 @@ class RawLoop:
     def __init__(self, node: Node) -> None:
         self._node = node
         self._subs: list[Subscription] = []
+        self._hot: list[Subscription] = []  # waited on every call (not ``rare``)
         self._handlers: dict[int, Callable[[bytes], None]] = {}
         self._stack = ExitStack()
         self._wait_set = None
@@ -107,10 +111,18 @@ class RawLoop:
         topic: str,
         qos: QoSProfile,
         handler: Callable[[bytes], None],
+        rare: bool = False,
     ) -> Subscription:
-        """Create a raw subscription whose messages go to ``handler(serialized_bytes)``."""
+        """Create a raw subscription whose messages go to ``handler(serialized_bytes)``.
+
+        ``rare``: a topic with a message or two per run (latched plan, controller), waited
+        on only every :data:`SERVICE_PERIOD` seconds (so its message is handled up to that
+        much later).
+        """
         sub = self._node.create_subscription(msg_type, topic, _never_called, qos, raw=True)
         self._subs.append(sub)
+        if not rare:
+            self._hot.append(sub)
         self._handlers[sub.handle.pointer] = handler
         self._wait_set = None  # rebuilt on the next wait
         return sub
@@ -139,8 +151,6 @@ class RawLoop:
             self._build()
         ws = self._wait_set
         ws.clear_entities()
-        for sub in self._subs:
-            ws.add_subscription(sub.handle)
         now = time.monotonic()
         serve = now >= self._next_service_check
         if serve:
@@ -148,10 +158,11 @@ class RawLoop:
             if len(list(self._node.services)) != len(self._services):  # one created since
                 self._build()
                 ws = self._wait_set
-                for sub in self._subs:
-                    ws.add_subscription(sub.handle)
             for srv in self._services:
                 ws.add_service(srv.handle)
+        subs = self._subs if serve else self._hot
+        for sub in subs:
+            ws.add_subscription(sub.handle)
         ws.wait(int(timeout_s * 1e9))
         if serve:
             self._serve(ws.get_ready_entities("service"))
@@ -159,7 +170,7 @@ class RawLoop:
         handled = 0
         if not ready:
             return 0
-        for sub in self._subs:
+        for sub in subs:
             pointer = sub.handle.pointer
             if pointer not in ready:
                 continue
@@ -560,6 +571,33 @@ def wait_until(
     return True
 
 
+#: ``prctl`` option that sets the calling thread's timer slack (linux/prctl.h).
+_PR_SET_TIMERSLACK = 29
+
+
+def tight_timer_slack(slack_ns: int = 1) -> bool:
+    """Set this thread's timer slack to ``slack_ns`` (Linux; threads created later inherit it).
+
+    Linux lets a timed wait of an ordinary thread oversleep by its timer slack, 50 us by
+    default; the rmw's wait with a zero or short timeout (the raw loop's, whenever a message
+    is already there, e.g. the second sample of the plant's pipeline) then costs ~60 us of
+    wall time per call (measured: ``WaitSet.wait(0)`` 85 us -> 39 us with 1 ns). Call it
+    before ``rclpy.init`` so the DDS threads inherit it too. No privileges are needed.
+
+    Returns
+    -------
+    bool
+        True if the slack was set (False elsewhere than Linux).
+    """
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        return libc.prctl(_PR_SET_TIMERSLACK, int(slack_ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
 def node_main(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Run a rig node the same way everywhere and turn failures into exit statuses.
 
@@ -574,6 +612,7 @@ def node_main(factory: Callable[[], Node], args: list[str] | None = None) -> int
         nodes do; a stop before the plan was complete is logged as a warning),
         ``EXIT_CONFIG`` on a configuration error, ``EXIT_FAULT`` on a runtime fault.
     """
+    tight_timer_slack()  # before rclpy.init: the DDS threads inherit it
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = StopRequest()
     node = None

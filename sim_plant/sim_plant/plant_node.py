@@ -145,7 +145,7 @@ class PlantNode(Node):
         self._y_pub = self.create_publisher(JointState, TOPIC_Y, EXPERIMENT_QOS)
         self._clock_pub = self.create_publisher(Clock, TOPIC_CLOCK, EXPERIMENT_QOS)
         self._loop = RawLoop(self)
-        self._loop.subscribe(String, TOPIC_PLAN, LATCHED_QOS, self.on_plan)
+        self._loop.subscribe(String, TOPIC_PLAN, LATCHED_QOS, self.on_plan, rare=True)
         self._u_sub = self._loop.subscribe(JointState, TOPIC_U, EXPERIMENT_QOS, self.on_u)
         self._plan_obj: Plan | None = None
         self._codecs: SampleCodecs | None = None

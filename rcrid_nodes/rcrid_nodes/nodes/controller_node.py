@@ -102,8 +102,8 @@ class ControllerNode(Node):
         self._u_pub = self.create_publisher(JointState, TOPIC_U, EXPERIMENT_QOS)
         self._block_pub = self.create_publisher(JointTrajectory, TOPIC_STAGE_BLOCK, EXPERIMENT_QOS)
         self._loop = RawLoop(self)
-        self._loop.subscribe(String, TOPIC_PLAN, LATCHED_QOS, self.on_plan)
-        self._loop.subscribe(String, TOPIC_CEXP, LATCHED_QOS, self.on_cexp)
+        self._loop.subscribe(String, TOPIC_PLAN, LATCHED_QOS, self.on_plan, rare=True)
+        self._loop.subscribe(String, TOPIC_CEXP, LATCHED_QOS, self.on_cexp, rare=True)
         self._loop.subscribe(JointState, TOPIC_Y, EXPERIMENT_QOS, self.on_y)
         self._loop.subscribe(JointTrajectory, TOPIC_EXCITATION_BLOCK, EXPERIMENT_QOS,
                              self.on_excitation_block)

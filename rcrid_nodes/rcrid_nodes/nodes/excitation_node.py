@@ -92,7 +92,7 @@ class ExcitationNode(Node):
                                                 EXPERIMENT_QOS)
         self._loop = RawLoop(self)
         self._loop.subscribe(JointTrajectory, TOPIC_STAGE_BLOCK, EXPERIMENT_QOS, self.on_stage_block)
-        self._loop.subscribe(String, TOPIC_PLAN, LATCHED_QOS, self._plan_seen.accept)
+        self._loop.subscribe(String, TOPIC_PLAN, LATCHED_QOS, self._plan_seen.accept, rare=True)
         self._done = 0  # samples the controller completed (its /stage/block so far)
         self._next_r = 0  # first sample of the next reference block
         self._streaming = False  # no reference before every subscriber is matched
