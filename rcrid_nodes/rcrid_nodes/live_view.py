@@ -1,7 +1,9 @@
 """Live view of a run in Foxglove: signals, progress, the FRF as it forms, the final bounds.
 
 A Foxglove WebSocket server (the ``foxglove-sdk`` package) bound to 127.0.0.1 only, fed by
-the identification node from the samples it collects anyway (issue 12 item 4). Open the
+the identification node from the samples it collects anyway (issue 12 item 4): the rig's
+blocks (``/stage/block``, ``/excitation/block``, 0.1 s each), unpacked by the collector into
+the four signals; the view adds no subscription of its own. Open the
 printed URL in Foxglove (``Open connection`` -> ``Foxglove WebSocket`` -> the URL, or the
 printed app link). Channels (JSON encoding, one JSON schema each; :data:`CHANNELS`):
 
