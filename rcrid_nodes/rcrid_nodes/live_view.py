@@ -170,8 +170,15 @@ class LiveView:
             self.log(channel, {"k": k, "t": t, "values": [float(v) for v in values[k - k0]]},
                      t=t)
 
+    #: Seconds :meth:`close` leaves the server to send what was logged last (the final
+    #: bounds and summary; the identification node closes right after logging them).
+    DRAIN_SECONDS = 0.3
+
     def close(self) -> None:
-        """Stop the server."""
+        """Stop the server, after letting it send the messages logged last."""
+        import time
+
+        time.sleep(self.DRAIN_SECONDS)
         self._server.stop()
 
 
