@@ -310,3 +310,21 @@ def test_errors_are_named_and_sample_times_checked() -> None:
         with pytest.raises(PlantError, match=pattern):
             check_axes(axes, "t")
     assert (WAFER_STAGE.axes, WAFER_STAGE.n_axes) == (("x", "y"), 2)
+
+
+def test_block_simulation_equals_the_reference_simulation() -> None:
+    """``method="blocks"`` gives the samples of ``control.forced_response`` to rounding,
+    across condition switches, with noise, for a block length that does not divide N."""
+    from sim_plant.zoo import ZOO
+
+    rng = np.random.default_rng(11)
+    r = rng.standard_normal((5003, 4)) * [1e-6, 1e-6, 1.0, 1.0]
+    schedule = ((0, "nominal"), (1700, "corner"), (4001, "x_far"))
+    noise = model.NoiseConfig(2e-9, 0.02, 4)
+    for stage in (model.WAFER_STAGE, ZOO[1].stage):
+        ref = model.simulate_closed_loop(cexp(), r, schedule, noise, stage=stage)
+        fast = model.simulate_closed_loop(cexp(), r, schedule, noise, stage=stage, method="blocks")
+        for key in ("y", "u"):
+            assert np.max(np.abs(fast[key] - ref[key])) <= 1e-12 * np.max(np.abs(ref[key]))
+    with pytest.raises(model.PlantError, match="method"):
+        model.simulate_closed_loop(cexp(), r, schedule, noise, method="euler")

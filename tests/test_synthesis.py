@@ -206,5 +206,5 @@ def test_cli_errors_are_named(tmp_path, capsys):
 
     assert main(["synthesize", str(tmp_path), "-o", str(tmp_path / "c.json")]) == 1
     assert "SynthesisInputError" in capsys.readouterr().err
-    assert main(["synthesize", str(tmp_path), "-o", str(tmp_path / "c.yaml")]) == 1
+    assert main(["synthesize", str(tmp_path), "-o", str(tmp_path / "c.yaml")]) == 2
     assert "ParameterError" in capsys.readouterr().err

@@ -74,3 +74,29 @@ def test_noise_seeds_miss_no_more_than_the_confidence_allows(zoo):
     for name, seeds in SEEDS.items():
         g = [zoo[(name, s)]["gamma"] for s in (0, *seeds)]
         assert max(g) / min(g) < 1.3, (name, g)  # the bound does not hinge on the noise draw
+
+
+def test_dense_truth_responses_equal_the_batched_solve():
+    """The Schur-form resolvent of the truth check equals :func:`rcrid_nodes.lti.freqresp`
+    (here on Cexp's realisation, whose two identical axes give repeated poles, and on a
+    random stable 24-state system), to rounding."""
+    import control
+    from zoo_chain import _shared_freqresp
+
+    from rcrid_nodes.controller import cexp
+    from rcrid_nodes.lti import freqresp
+
+    rng = np.random.default_rng(5)
+    A = rng.standard_normal((24, 24))
+    A *= 0.97 / np.max(np.abs(np.linalg.eigvals(A)))
+    G = control.ss(A, rng.standard_normal((24, 2)), rng.standard_normal((2, 24)),
+                   rng.standard_normal((2, 2)), 4e-4)
+    C = cexp()
+    f = np.geomspace(0.01, 1249.0, 3001)
+    for sys in (C, G):
+        two = control.ss(sys.A, sys.B, 2.0 * np.asarray(sys.C), sys.D, sys.dt)
+        got = _shared_freqresp([sys, two], f)
+        ref = freqresp(sys, f)
+        scale = np.max(np.abs(ref), axis=(1, 2))[:, None, None]
+        assert np.max(np.abs(got[0] - ref) / scale) < 1e-9
+        assert np.max(np.abs(got[1] - freqresp(two, f)) / (2 * scale)) < 1e-9

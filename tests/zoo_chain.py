@@ -50,7 +50,7 @@ def _record(plan: Any, variant: Any, seed: int, source: str) -> Any:
     C = cexp()
     r = plan_signal(plan)
     noise = NoiseConfig(variant.noise.measurement_std, variant.noise.disturbance_std, seed)
-    sim = simulate_closed_loop(C, r, plan.conditions, noise, stage=variant.stage)
+    sim = simulate_closed_loop(C, r, plan.conditions, noise, stage=variant.stage, method="blocks")
     return ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
                             u=sim["u"], r1=r[:, 2:], r2=r[:, :2], source=source)
 
@@ -77,16 +77,36 @@ def _fixed_validation_plan(plan1: Any, conditions: tuple[str, ...], path: Path) 
                                     "experiments": exps}, sort_keys=False))
 
 
-def _shared_freqresp(systems: list[Any], f_hz: np.ndarray) -> list[np.ndarray]:
-    """:func:`rcrid_nodes.lti.freqresp` of each system, one resolvent solve per shared (A, B).
+def _schur_resolvent(A: np.ndarray, B: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``(z I - A)^-1 B`` per point through the complex Schur form ``A = Q T Q^H``.
 
-    ``N^``, ``D^`` share their ``A`` and ``B``, so do ``Nc``, ``Dc``: on the dense grid
-    (>= 50,000 lines, above the size the pipeline's resolvent cache keeps) one solve serves
-    both, their ``C``, ``D`` stacked (the same products row by row).
+    The unitary ``Q`` keeps it backward stable like the batched LU solve of
+    :func:`rcrid_nodes.lti.freqresp`; the triangular ``z I - T`` is solved by back
+    substitution over all points at once: ``O(nf n^2 m)`` instead of ``O(nf n^3)``, which
+    matters on the dense truth grid (>= 50,000 points).
     """
-    import control
+    import scipy.linalg
 
-    from rcrid_nodes.lti import freqresp
+    T, Q = scipy.linalg.schur(np.asarray(A, float), output="complex")
+    Bt = Q.conj().T @ np.asarray(B, float)
+    n = T.shape[0]
+    X = np.empty((z.size, n, Bt.shape[1]), complex)
+    for i in range(n - 1, -1, -1):
+        rhs = np.broadcast_to(Bt[i], (z.size, Bt.shape[1]))
+        if i < n - 1:
+            rhs = rhs + np.einsum("j,fjm->fm", T[i, i + 1:], X[:, i + 1:])
+        X[:, i] = rhs / (z - T[i, i])[:, None]
+    return np.einsum("ij,fjm->fim", Q, X)
+
+
+def _shared_freqresp(systems: list[Any], f_hz: np.ndarray) -> list[np.ndarray]:
+    """Frequency responses on the dense grid, one resolvent per shared (A, B).
+
+    ``N^``, ``D^`` share their ``A`` and ``B``, so do ``Nc``, ``Dc``: one resolvent
+    (:func:`_schur_resolvent`) serves both, each system's ``C``, ``D`` applied to it.
+    Tested against :func:`rcrid_nodes.lti.freqresp` in tests/test_zoo_chain.py.
+    """
+    from rcrid_nodes.lti import unit_circle
 
     groups: dict[bytes, list[int]] = {}
     for i, x in enumerate(systems):
@@ -96,15 +116,10 @@ def _shared_freqresp(systems: list[Any], f_hz: np.ndarray) -> list[np.ndarray]:
     out: list[np.ndarray | None] = [None] * len(systems)
     for idx in groups.values():
         first = systems[idx[0]]
-        C = np.vstack([np.asarray(systems[i].C, float) for i in idx])
-        D = np.vstack([np.asarray(systems[i].D, float) for i in idx])
-        G = freqresp(control.ss(np.asarray(first.A, float), np.asarray(first.B, float), C, D,
-                                first.dt), f_hz)
-        row = 0
+        X = _schur_resolvent(first.A, first.B, unit_circle(np.asarray(f_hz, float), float(first.dt)))
         for i in idx:
-            p = np.shape(systems[i].C)[0]
-            out[i] = G[:, row:row + p]
-            row += p
+            C, D = (np.asarray(m, float) for m in (systems[i].C, systems[i].D))
+            out[i] = C @ X + D
     return out
 
 
@@ -129,7 +144,7 @@ def run_variant(name: str, seed: int, workdir: str, validation: str = "designed"
     config = work / "pipeline.yaml"
     config.write_text(yaml.safe_dump({"order": int(variant.order)}))
     plan1 = load_plan(config_path(IDENTIFICATION_PLAN))
-    bag1 = write_record(work / "bag_id", _record(plan1, variant, seed, "id"))
+    bag1 = write_record(work / "bag_id", _record(plan1, variant, seed, "id"), blocks=True)
     plan2_path = work / "validation_plan.yaml"
     if validation == "designed":
         _cli(["design-validation", str(bag1), "-o", str(plan2_path), "--config", str(config),
@@ -137,7 +152,8 @@ def run_variant(name: str, seed: int, workdir: str, validation: str = "designed"
     else:
         _fixed_validation_plan(plan1, tuple(variant.conditions), plan2_path)
     plan2 = load_plan(plan2_path)
-    bag2 = write_record(work / "bag_val", _record(plan2, variant, seed + 1000, "val"))
+    bag2 = write_record(work / "bag_val", _record(plan2, variant, seed + 1000, "val"),
+                        blocks=True)
     out = work / "results"
     _cli(["analyze", str(bag1), str(bag2), "-o", str(out), "--config", str(config),
           "--no-plots", "-q"])

@@ -1198,6 +1198,47 @@ def _closed_loop(plant: control.StateSpace, controller: control.StateSpace) -> c
     )
 
 
+
+def _block_forced_response(sys: control.StateSpace, w: np.ndarray, x0: np.ndarray,
+                           block: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Outputs of ``x[k+1] = A x[k] + B w[k]``, ``y[k] = C x[k] + D w[k]`` and the final state.
+
+    The samples are cut into blocks of ``L = block``: within a block ``y = O x_b + T w_b``
+    with ``O = [C; C A; ...; C A^(L-1)]`` and the block-Toeplitz ``T`` of the Markov
+    parameters ``D, C B, C A B, ...``, so the forced part of every block is one matrix
+    product, and only the block states ``x_(b+1) = A^L x_b + R w_b`` are stepped one after
+    another (``N / L`` small products instead of ``N``).
+    """
+    A, B, C, D = (np.asarray(m, float) for m in (sys.A, sys.B, sys.C, sys.D))
+    n, m, p, L = A.shape[0], B.shape[1], C.shape[0], int(block)
+    N = w.shape[0]
+    powers = [np.eye(n)]
+    for _ in range(L):
+        powers.append(A @ powers[-1])
+    O = np.concatenate([C @ powers[i] for i in range(L)])                     # (L p, n)
+    markov = [D] + [C @ powers[i] @ B for i in range(L - 1)]
+    T = np.zeros((L * p, L * m))
+    for i in range(L):
+        for j in range(i + 1):
+            T[i * p:(i + 1) * p, j * m:(j + 1) * m] = markov[i - j]
+    R = np.concatenate([powers[L - 1 - j] @ B for j in range(L)], axis=1)      # (n, L m)
+    nb = -(-N // L)
+    W = np.zeros((nb * L, m))
+    W[:N] = w
+    Wb = W.reshape(nb, L * m)
+    RW = Wb @ R.T                                                               # (nb, n)
+    AL = powers[L]
+    xb = np.empty((nb, n))
+    x = np.asarray(x0, float)
+    for b in range(nb):
+        xb[b] = x
+        x = AL @ x + RW[b]
+    Y = (Wb @ T.T + xb @ O.T).reshape(nb * L, p)[:N]
+    x = xb[-1]
+    for k in range((nb - 1) * L, N):  # the state after the last sample
+        x = A @ x + B @ w[k]
+    return Y, x
+
 def simulate_closed_loop(
     controller: control.StateSpace,
     r: np.ndarray,
@@ -1205,12 +1246,17 @@ def simulate_closed_loop(
     noise: NoiseConfig = NoiseConfig(),
     *,
     stage: Stage = WAFER_STAGE,
+    method: str = "dlsim",
 ) -> dict[str, np.ndarray]:
     """Offline closed-loop simulation ``u = r1 + C (r2 - y)``, ``y = P (u + d) + ny``.
 
     Independent of :class:`PlantSimulator`: the closed-loop interconnection is built with
     ``control.interconnect`` and simulated with ``control.forced_response`` piecewise per
     schedule segment, carrying the state across condition switches.
+    ``method="blocks"`` simulates the same interconnection by blocks of samples
+    (:func:`_block_forced_response`): the same samples to rounding (1e-12 relative,
+    tested), several times faster on long plans; the default ``"dlsim"`` is the
+    reference every pinned number was computed with.
 
     Parameters
     ----------
@@ -1250,6 +1296,8 @@ def simulate_closed_loop(
     ts = stage.sample_time
     if not control.isdtime(controller, strict=True) or not np.isclose(controller.dt, ts):
         raise PlantError(f"simulate_closed_loop: controller dt must be {ts}")
+    if method not in ("dlsim", "blocks"):
+        raise PlantError(f"simulate_closed_loop: method must be 'dlsim' or 'blocks', got {method!r}")
     sched = _check_schedule(schedule, stage)
     n_total = r.shape[0]
     nz = NoiseSource(noise, n).values(0, n_total)
@@ -1263,6 +1311,10 @@ def simulate_closed_loop(
         cl = _closed_loop(true_plant(cond, stage=stage), controller)
         if x0 is None:
             x0 = np.zeros(cl.nstates)
+        if method == "blocks":
+            out, x0 = _block_forced_response(cl, w[k0:k1], x0)
+            y[k0:k1], u[k0:k1] = out[:, :n], out[:, n:]
+            continue
         # One extra input sample so the state at k1 (which does not depend on w[k1]) comes out.
         k_end = min(k1 + 1, n_total)
         seg = w[k0:k_end]

@@ -9,8 +9,8 @@ file format (``rcrid experiment --controller controller.json`` runs it) with a
 iteration; the certificates of C_new and Cexp are printed side by side.
 
 Exit status: 0 when C_new is certified robustly stable and its J_WC upper bound is below
-Cexp's; 1 on bad input (named error); 3 when no certified improvement was found (the file is
-not written).
+Cexp's; 2 on bad arguments; 1 on a results folder that does not hold a usable set (named
+error); 3 when no certified improvement was found (the file is not written).
 """
 
 from __future__ import annotations
@@ -72,6 +72,10 @@ def run(args: argparse.Namespace) -> int:
             raise ParameterError(f"--max-iterations must be at least 1, got {args.max_iterations}")
         if args.order is not None and args.order < 1:
             raise ParameterError(f"--order must be at least 1, got {args.order}")
+    except ParameterError as exc:
+        print(f"rcrid synthesize: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return 2
+    try:
         problem = SynthesisProblem.from_results(args.results, args.weights)
 
         def progress(it: int, jwc: float, message: str) -> None:

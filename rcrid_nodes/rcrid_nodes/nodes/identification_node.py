@@ -131,6 +131,8 @@ class IdentificationNode(Node):
             return
         if self.state == "waiting" and self.collector.plan is not None:
             self.state = "collecting"
+            self.publish_status()  # every state is published at least once (a block bag
+            # replays in well under one status period)
 
     def run(self, stop: StopRequest) -> bool:
         """Spin until stopped (or until done / failed with ``exit_when_done``)."""
