@@ -1272,6 +1272,8 @@ def simulate_closed_loop(
         Noise levels and seed (same streams as :class:`PlantSimulator`).
     stage : ModalStage or StateSpaceStage
         The plant, default :data:`WAFER_STAGE`; ``n = stage.n_axes``.
+    method : {"dlsim", "blocks"}
+        ``control.forced_response`` (the reference) or the block simulation.
 
     Returns
     -------
