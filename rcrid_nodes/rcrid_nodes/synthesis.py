@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
@@ -521,6 +522,10 @@ def certify(problem: SynthesisProblem, C: control.StateSpace, f_hz: np.ndarray |
         grid=wc.grid, order=int(C.nstates))
 
 
+#: SLICOT AB09AD's note (a SlycotResultWarning) that it lowered the order asked for.
+_LOWERED_ORDER = r"\s*The selected order \d+ is greater"
+
+
 def balanced_truncation(sys: control.StateSpace, order: int | None = None,
                         tail: float = 0.0) -> tuple[control.StateSpace, float, np.ndarray]:
     """Balanced truncation of a stable discrete system (SLICOT ``AB09AD``).
@@ -550,7 +555,10 @@ def balanced_truncation(sys: control.StateSpace, order: int | None = None,
     n, m, p = A.shape[0], B.shape[1], C.shape[0]
     if n == 0:
         return sys, 0.0, np.zeros(0)
-    _, _, _, _, hsv = ab09ad("D", "B", "S", n, m, p, A.copy(), B.copy(), C.copy(), nr=n)
+    with warnings.catch_warnings():  # SLICOT notes that it lowered ``nr`` to the minimal
+        # realization's order: the returned ``nr`` (and the zero Hankel values) say so
+        warnings.filterwarnings("ignore", message=_LOWERED_ORDER)
+        _, _, _, _, hsv = ab09ad("D", "B", "S", n, m, p, A.copy(), B.copy(), C.copy(), nr=n)
     hsv = np.asarray(hsv[:n], float)
     tails = 2.0 * np.concatenate([np.cumsum(hsv[::-1])[::-1], [0.0]])  # tails[k]: drop k..
     if order is None:
@@ -561,7 +569,9 @@ def balanced_truncation(sys: control.StateSpace, order: int | None = None,
     if order == 0:
         return control.ss(np.zeros((0, 0)), np.zeros((0, m)), np.zeros((p, 0)), D, sys.dt), \
             float(tails[0]), hsv
-    nr, Ar, Br, Cr, _ = ab09ad("D", "B", "S", n, m, p, A.copy(), B.copy(), C.copy(), nr=order)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=_LOWERED_ORDER)
+        nr, Ar, Br, Cr, _ = ab09ad("D", "B", "S", n, m, p, A.copy(), B.copy(), C.copy(), nr=order)
     return (control.ss(Ar[:nr, :nr], Br[:nr], Cr[:, :nr], D, sys.dt), float(tails[nr]), hsv)
 
 

@@ -22,7 +22,6 @@ import json
 import math
 import sys
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from datetime import datetime
@@ -253,10 +252,8 @@ def _synthesis_design(args: argparse.Namespace) -> Design:
     from rcrid_nodes.synthesis import save_synthesis, synthesize
 
     def design(problem: Any, path: Path) -> dict:
-        with warnings.catch_warnings():  # SLICOT's note that a truncation order was lowered
-            warnings.filterwarnings("ignore", message=r"\s*The selected order \d+ is greater")
-            syn = synthesize(problem, max_iterations=args.max_iterations, order=args.order,
-                             progress=lambda it, j, msg: _say(f"  synthesis {msg}"))
+        syn = synthesize(problem, max_iterations=args.max_iterations, order=args.order,
+                         progress=lambda it, j, msg: _say(f"  synthesis {msg}"))
         save_synthesis(syn, path)
         return syn.certificate.to_dict()
 
