@@ -15,13 +15,12 @@ import json
 from pathlib import Path
 
 import numpy as np
+from conftest import simulated_record
 
-from rcrid_nodes.bag import ExperimentRecord
-from rcrid_nodes.controller import cexp
 from rcrid_nodes.experiment import config_path
 from rcrid_nodes.pipeline import PipelineConfig, identify
-from rcrid_nodes.plan import load_plan, plan_signal
-from sim_plant.model import NoiseConfig, simulate_closed_loop
+from rcrid_nodes.plan import load_plan
+from sim_plant.model import NoiseConfig
 
 REFERENCE = Path(__file__).parent / "data" / "default_2x2_reference.json"
 RTOL = 1e-12
@@ -33,14 +32,10 @@ def _close(a: float, b: float) -> bool:
 
 def test_default_stage_numbers_are_unchanged():
     ref = json.loads(REFERENCE.read_text())
-    plan = load_plan(config_path("default_plan.yaml"))
-    C = cexp()
-    r = plan_signal(plan)
-    sim = simulate_closed_loop(C, r, plan.conditions, NoiseConfig(seed=7))
-    record = ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
-                              u=sim["u"], r1=r[:, 2:], r2=r[:, :2], source="golden")
+    record = simulated_record(load_plan(config_path("default_plan.yaml")), NoiseConfig(seed=7),
+                              source="golden")
     res = identify([record], PipelineConfig.from_yaml(config_path("pipeline.yaml")))
-    arrays = dict(res.arrays, y=sim["y"], u=sim["u"])
+    arrays = dict(res.arrays, y=record.y, u=record.u)
     bad = []
     for key, value in ref["summary"].items():
         if key in ("time_total",):

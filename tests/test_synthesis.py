@@ -13,15 +13,15 @@ import warnings
 import control
 import numpy as np
 import pytest
+from conftest import simulated_record
 
-from rcrid_nodes.bag import ExperimentRecord
-from rcrid_nodes.controller import cexp, load_controller
+from rcrid_nodes.controller import load_controller
 from rcrid_nodes.experiment import config_path
 from rcrid_nodes.lti import freqresp
 from rcrid_nodes.model_set import perturbation_from_plant
 from rcrid_nodes.performance import _weighted_closed_loop, criterion, performance_lft
 from rcrid_nodes.pipeline import PipelineConfig, identify
-from rcrid_nodes.plan import load_plan, plan_signal
+from rcrid_nodes.plan import load_plan
 from rcrid_nodes.synthesis import (
     SynthesisInputError,
     SynthesisProblem,
@@ -35,19 +35,15 @@ from rcrid_nodes.synthesis import (
     synthesize,
     uncertain_closed_loop,
 )
-from sim_plant.model import CONDITIONS, NoiseConfig, simulate_closed_loop, true_plant, true_plant_frf
+from sim_plant.model import CONDITIONS, NoiseConfig, true_plant, true_plant_frf
 from sim_plant.zoo import ZOO, closed_loop_poles
 
 
 @pytest.fixture(scope="session")
 def demo(tmp_path_factory):
     """Default demo results folder, its problem and one synthesis (about 1-2 min)."""
-    plan = load_plan(config_path("default_plan.yaml"))
-    C = cexp()
-    r = plan_signal(plan)
-    sim = simulate_closed_loop(C, r, plan.conditions, NoiseConfig(seed=7))
-    record = ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
-                              u=sim["u"], r1=r[:, 2:], r2=r[:, :2], source="demo")
+    record = simulated_record(load_plan(config_path("default_plan.yaml")), NoiseConfig(seed=7),
+                              source="demo")
     res = identify([record], PipelineConfig.from_yaml(config_path("pipeline.yaml")))
     out = tmp_path_factory.mktemp("synthesis") / "results"
     res.save(out, plots=False)

@@ -676,6 +676,22 @@ class _Cursor:
         return n
 
 
+def _open_named_stamped(buf: bytes, what: str, names_field: str
+                        ) -> tuple[_Cursor, int, int, str, tuple[str, ...]]:
+    """Header and name list of a JointState / JointTrajectory (both start the same way).
+
+    Returns ``(cursor, sec, nanosec, frame_id, names)``, the cursor after the names.
+    """
+    if len(buf) < 4:
+        raise CdrError(f"{what}: message of {len(buf)} bytes is shorter than its CDR header")
+    _check_header(buf, what)
+    c = _Cursor(buf)
+    sec, nanosec = c.take("iI", 4, "header.stamp")
+    frame_id = c.string("header.frame_id")
+    names = tuple(c.string(f"{names_field}[{i}]") for i in range(c.count(names_field)))
+    return c, sec, nanosec, frame_id, names
+
+
 def parse_joint_state(buf: bytes) -> JointStateMessage:
     """Parse any serialized ``sensor_msgs/msg/JointState`` (the general, slow decoder).
 
@@ -697,13 +713,7 @@ def parse_joint_state(buf: bytes) -> JointStateMessage:
         follow the message.
 
     """
-    if len(buf) < 4:
-        raise CdrError(f"JointState: message of {len(buf)} bytes is shorter than its CDR header")
-    _check_header(buf, "JointState")
-    c = _Cursor(buf)
-    sec, nanosec = c.take("iI", 4, "header.stamp")
-    frame_id = c.string("header.frame_id")
-    names = tuple(c.string(f"name[{i}]") for i in range(c.count("name")))
+    c, sec, nanosec, frame_id, names = _open_named_stamped(buf, "JointState", "name")
     arrays: dict[str, tuple[float, ...]] = {}
     for what in JOINT_STATE_ARRAYS:
         n = c.count(what)
@@ -1103,13 +1113,7 @@ def parse_joint_trajectory(buf: bytes) -> JointTrajectoryBlock:
         follow the message.
 
     """
-    if len(buf) < 4:
-        raise CdrError(f"JointTrajectory: message of {len(buf)} bytes is shorter than its CDR header")
-    _check_header(buf, "JointTrajectory")
-    c = _Cursor(buf)
-    sec, nanosec = c.take("iI", 4, "header.stamp")
-    frame_id = c.string("header.frame_id")
-    names = tuple(c.string(f"joint_names[{i}]") for i in range(c.count("joint_names")))
+    c, sec, nanosec, frame_id, names = _open_named_stamped(buf, "JointTrajectory", "joint_names")
     points = []
     for i in range(c.count("points")):
         arrays = []
