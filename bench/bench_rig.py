@@ -4,12 +4,16 @@ Rows (all measured in this run, same transport, same raw WaitSet loop as the nod
 
 - ``pingpong``: two processes, serialized JointState (two axes, the rig's sample message)
   ping -> pong -> ping, nothing else on
-  the graph: the ceiling of a lockstep loop in rclpy on this machine;
+  the graph: the ceiling of a lockstep loop in rclpy on this machine; once with the
+  system's idle states as they are, once with the CPU wake-up latency limited to 0 us
+  while it runs (``rawio.CpuWakeupLatency``, what the plant node holds by default,
+  parameter ``wakeup_latency_us``);
 - ``pingpong+recorder``: the same with a recorder process subscribed to both topics;
 - ``rig``: plant, controller, excitation and recorder as separate processes, free running,
   ``rcrid_nodes.experiment.run_experiment`` on a 10000-sample plan, without and with the
   plant's depth-two pipeline (``y[k+1]`` sent before ``u[k]`` arrives), and with a live
-  identification node listening (the common case, ``make demo``). Per sample the loop
+  identification node listening (the common case, ``make demo``), the last also with
+  ``wakeup_latency_us: -1`` (no limit: the lever's share). Per sample the loop
   carries two deliveries (``/stage/y`` plant -> controller, ``/stage/u`` back), like the
   ping-pong; everything else moves in blocks of B = 250 samples (docs/design.md, "Topics"):
   ``/excitation/block`` to controller, recorder and identification, ``/stage/block`` to
@@ -76,7 +80,7 @@ def _role(role: str, n: int, out: str = "") -> None:
 
     from rcrid_nodes.cdr import JointStateLayout
     from rcrid_nodes.qos import EXPERIMENT_QOS
-    from rcrid_nodes.rawio import RawLoop, tight_timer_slack
+    from rcrid_nodes.rawio import CpuWakeupLatency, RawLoop, tight_timer_slack
 
     if os.environ.get("BENCH_TIMER_SLACK", "1") == "1":
         tight_timer_slack()  # as every rig node (rawio.node_main): the same transport cost
@@ -124,22 +128,30 @@ def _role(role: str, n: int, out: str = "") -> None:
         pub.wait_for_all_acked(Duration(seconds=5))
         return
     time.sleep(0.5)  # let the peer finish its own matching
-    t0 = time.perf_counter()
-    for k in range(n):
-        pub.publish(layout.encode(k, zeros))
-        while state["k"] < k:
-            loop.spin_once(1.0)
-    dt = time.perf_counter() - t0
+    with CpuWakeupLatency(int(os.environ.get("BENCH_WAKEUP_LATENCY", "-1"))) as hold:
+        if hold.reason and hold.limit_us >= 0:
+            print(f"(wake-up latency not limited: {hold.reason})", file=sys.stderr)
+        t0 = time.perf_counter()
+        for k in range(n):
+            pub.publish(layout.encode(k, zeros))
+            while state["k"] < k:
+                loop.spin_once(1.0)
+        dt = time.perf_counter() - t0
     pub.wait_for_all_acked(Duration(seconds=5))
     print(f"RATE {n / dt}", flush=True)
 
 
-def pingpong(with_recorder: bool, domain_id: int) -> float:
-    """Round trips per second of the two-process ping-pong (optionally with a recorder)."""
+def pingpong(with_recorder: bool, domain_id: int, wakeup_latency_us: int = -1) -> float:
+    """Round trips per second of the two-process ping-pong (optionally with a recorder).
+
+    ``wakeup_latency_us``: the CPU wake-up latency limit the ping holds while it measures
+    (negative: none, the system's idle states as they are).
+    """
     from rcrid_nodes.ros_env import ros_environment
 
     env = ros_environment(domain_id)
     env["BENCH_SUBSCRIBERS"] = "2" if with_recorder else "1"
+    env["BENCH_WAKEUP_LATENCY"] = str(wakeup_latency_us)
     cmd = [sys.executable, "-m", "bench.bench_rig"]
     cwd = Path(__file__).resolve().parents[1]
     with tempfile.TemporaryDirectory() as tmp:
@@ -186,12 +198,13 @@ def _machine_busy() -> tuple[float, float]:
     return sum(v) - idle, sum(v)
 
 
-def rig(domain_id: int, pipeline: bool = True, identification: bool = False
-        ) -> tuple[float, float, int, dict[str, float], float]:
+def rig(domain_id: int, pipeline: bool = True, identification: bool = False,
+        wakeup_latency_us: int = 0) -> tuple[float, float, int, dict[str, float], float]:
     """RTF, recorder block messages/s, samples, CPU share per node and machine load.
 
     ``pipeline``: the plant's depth-two pipeline (``pipeline`` parameter); ``identification``:
-    a live identification node listens (started first, discovered by the rig).
+    a live identification node listens (started first, discovered by the rig);
+    ``wakeup_latency_us``: the plant's parameter (0 as in rig.yaml; -1 no limit).
     """
     from rcrid_nodes.experiment import Progress, config_path, run_experiment
     from rcrid_nodes.ros_env import ros_environment
@@ -212,6 +225,7 @@ def rig(domain_id: int, pipeline: bool = True, identification: bool = False
         params = Path(tmp) / "rig.yaml"
         doc = yaml.safe_load(config_path("rig.yaml").read_text())
         doc["plant_node"]["ros__parameters"]["pipeline"] = pipeline
+        doc["plant_node"]["ros__parameters"]["wakeup_latency_us"] = wakeup_latency_us
         params.write_text(yaml.safe_dump(doc))
         listener = None
         pids: dict[str, int] = {}
@@ -289,24 +303,39 @@ def rig_user_plant(domain_id: int, name: str) -> tuple[float, float, int, int, f
 def main() -> None:
     """Print the benchmark table."""
     domain = 90 + os.getpid() % 10
+    from rcrid_nodes.rawio import CpuWakeupLatency
+
+    probe = CpuWakeupLatency(0)
+    if not probe.acquire():
+        print(f"note: {probe.reason}: the rows 'wake-up latency 0' run without the limit")
+    probe.release()
     bare = pingpong(False, domain)
-    with_rec = pingpong(True, domain)
+    bare_limited = pingpong(False, domain, wakeup_latency_us=0)
+    with_rec = pingpong(True, domain, wakeup_latency_us=0)
     rtf_serial, _, _, cpu_serial, _ = rig(domain, pipeline=False)
     rtf_ident, _, _, cpu_ident, load_ident = rig(domain, pipeline=True, identification=True)
+    rtf_ident_free, _, _, _, _ = rig(domain, pipeline=True, identification=True,
+                                     wakeup_latency_us=-1)
     rtf, rec_rate, n, cpu, load = rig(domain)
     users = {name: rig_user_plant(domain, name) for name in USER_PLANTS}
     writer = bagwriter_rate()
     cores = os.cpu_count() or 1
     rows = [
         ("pingpong (2 processes, raw + WaitSet)", f"{bare:8.0f} /s", f"RTF ceiling {bare / _FS:.2f}"),
-        ("pingpong + recorder process", f"{with_rec:8.0f} /s", f"RTF ceiling {with_rec / _FS:.2f}"),
+        ("pingpong, wake-up latency 0", f"{bare_limited:8.0f} /s",
+         f"RTF ceiling {bare_limited / _FS:.2f} ({bare_limited / bare:.2f} x)"),
+        ("pingpong + recorder, wake-up latency 0", f"{with_rec:8.0f} /s",
+         f"RTF ceiling {with_rec / _FS:.2f}"),
         (f"rig, 4 processes, {n} samples, no pipeline", f"{rtf_serial * _FS:8.0f} /s",
          f"RTF {rtf_serial:.2f}"),
         (f"rig, 4 processes, {n} samples, pipeline 2", f"{rtf * _FS:8.0f} /s",
          f"RTF {rtf:.2f} ({rtf / rtf_serial:.2f} x no pipeline)"),
         ("rig + live identification, pipeline 2", f"{rtf_ident * _FS:8.0f} /s",
          f"RTF {rtf_ident:.2f}; target >= {TARGET_RTF_LISTENING}: "
-         f"{'met' if rtf_ident >= TARGET_RTF_LISTENING else 'NOT met'}"),
+         f"{'met' if rtf_ident >= TARGET_RTF_LISTENING else 'NOT met'}; "
+         f"{rtf_ident / max(bare_limited / _FS, 1e-9):.2f} x its ceiling"),
+        ("rig + live identification, no latency limit", f"{rtf_ident_free * _FS:8.0f} /s",
+         f"RTF {rtf_ident_free:.2f} (the limit: {rtf_ident / max(rtf_ident_free, 1e-9):.2f} x)"),
         *((f"rig, user plant {name}, {s} samples", f"{rate:8.0f} /s",
            f"RTF {r:.2f} ({k} axes at {1e-3 / ts:g} kHz)")
           for name, (rate, r, s, k, ts) in users.items()),
@@ -329,7 +358,8 @@ def main() -> None:
                   f"{1e6 * sum(shares.values()) / (r * _FS):.0f}; wall {1e6 / (r * _FS):.0f})")
     if load_ident == load_ident:
         print(f"machine load during the run with identification: {load_ident:.2f} of {cores} cores")
-    print(f"rig / bare ping-pong: {rtf * _FS / bare:.2f}; target RTF >= {TARGET_RTF}: "
+    print(f"rig / ping-pong at the same wake-up latency: {rtf * _FS / bare_limited:.2f}; "
+          f"target RTF >= {TARGET_RTF}: "
           f"{'met' if rtf >= TARGET_RTF else 'NOT met'}")
     if rtf < TARGET_RTF:
         saturated = load > 0.9 * cores
@@ -340,8 +370,8 @@ def main() -> None:
             "latency, not CPU: each sample is one plant -> controller -> plant round trip "
             "through DDS (2 deliveries per sample, as the ping-pong, plus 6 per block of "
             "250 samples)"))
-        if bare / _FS < TARGET_RTF:
-            print(f"the bare ping-pong itself ({bare / _FS:.2f}) is below the target on this "
+        if bare_limited / _FS < TARGET_RTF:
+            print(f"the ping-pong itself ({bare_limited / _FS:.2f}) is below the target on this "
                   "machine now: the rig cannot beat its ceiling")
 
 

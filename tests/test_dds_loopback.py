@@ -8,6 +8,12 @@ same run and must get every answer within 2 s).
 The sockets are read with ``ss -uapn`` / ``ss -tapn`` and mapped to the rig's PIDs; the
 parser is checked against a socket the test binds to 0.0.0.0 itself, so the test fails if
 the parsing ever stops seeing sockets.
+
+The samples themselves travel by shared memory (issue 12 item 5): the machine's UDP
+datagram counter (/proc/net/snmp) grows by far less than one datagram per sample while the
+loop runs (discovery and heartbeats only; over the UDPv4 loopback every sample is one). And
+the plant holds its CPU wake-up latency limit (``wakeup_latency_us``, 0 by default) while
+it runs, visible in /dev/cpu_dma_latency, and drops it when it exits.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import pytest
 import yaml
 
 from rcrid_nodes.experiment import Progress, config_path, run_experiment
+from rcrid_nodes.rawio import CPU_LATENCY_DEVICE, cpu_latency_limit
 from rcrid_nodes.ros_env import ros_environment
 
 _PID = re.compile(r"pid=(\d+)")
@@ -98,6 +105,13 @@ def igmp_groups() -> set[str]:
     return groups
 
 
+def udp_datagrams() -> int:
+    """UDP datagrams received on this machine so far (all sockets, /proc/net/snmp)."""
+    rows = [ln.split() for ln in Path("/proc/net/snmp").read_text().splitlines()
+            if ln.startswith("Udp:")]
+    return int(rows[1][rows[0].index("InDatagrams")])
+
+
 def test_parser_sees_a_wildcard_socket() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("0.0.0.0", 0))
@@ -117,12 +131,17 @@ def observed_run(tmp_path_factory: pytest.TempPathFactory):
     plan_path = tmp_path / "plan.yaml"
     plan_path.write_text(yaml.safe_dump(plan))
     groups_before = igmp_groups()
-    seen: dict[str, object] = {}
+    seen: dict[str, object] = {"latency_before": cpu_latency_limit()}
     domain, lock = _claim_domain()
 
     def inspect(p: Progress) -> None:
-        if seen or p.done < 100:
+        if p.done < 100:
             return
+        if "pids" in seen:
+            seen["udp_end"] = (p.done, udp_datagrams())
+            return
+        seen["udp_start"] = (p.done, udp_datagrams())
+        seen["latency_during"] = cpu_latency_limit()
         seen["params"] = subprocess.Popen(
             [sys.executable, "-c", CLIENT, *(f"{n}:{q}" for n, (q, _) in PARAMS.items())],
             env=ros_environment(domain), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
@@ -137,6 +156,7 @@ def observed_run(tmp_path_factory: pytest.TempPathFactory):
                              stall_timeout=4.0, progress=inspect)
     finally:
         _release_domain(domain, lock)
+    seen["latency_after"] = cpu_latency_limit()
     if "params" in seen:
         try:
             out, err = seen["params"].communicate(timeout=90)
@@ -150,7 +170,7 @@ def observed_run(tmp_path_factory: pytest.TempPathFactory):
 def test_rig_binds_loopback_only(observed_run) -> None:
     run, seen, groups_before = observed_run
     assert run.ok, run.error
-    assert seen, "the rig finished before its sockets could be inspected"
+    assert "pids" in seen, "the rig finished before its sockets could be inspected"
     for name, pid in seen["pids"].items():
         udp = seen["udp"].get(pid, [])
         tcp = seen["tcp"].get(pid, [])
@@ -165,6 +185,7 @@ def test_rig_nodes_answer_parameter_services_during_a_run(observed_run) -> None:
     # issue 12 item 1: `ros2 param list/describe/get` call these services; the nodes serve
     # them from their RawLoop while the rig runs at full speed
     run, seen, _ = observed_run
+    assert "pids" in seen, "the rig finished before its services could be called"
     assert run.ok, run.error  # serving the services did not disturb the run
     answers = seen["answers"]
     for name, (param, value) in PARAMS.items():
@@ -175,3 +196,43 @@ def test_rig_nodes_answer_parameter_services_during_a_run(observed_run) -> None:
         assert a["description"] and "[" in a["description"], a  # the range is described
         assert a["value"] == value, a
         assert all(t is not None and t < 2.0 for t in a["seconds"]), (name, a["seconds"])
+
+
+def test_rig_samples_travel_by_shared_memory(observed_run) -> None:
+    run, seen, _ = observed_run
+    assert run.ok, run.error
+    assert "udp_end" in seen, "the rig finished before a second look"
+    (k0, n0), (k1, n1) = seen["udp_start"], seen["udp_end"]
+    assert k1 - k0 > 2000, (k0, k1)  # a stretch of the loop, two deliveries per sample
+    per_sample = (n1 - n0) / (k1 - k0)
+    assert per_sample < 0.2, (f"{n1 - n0} UDP datagrams over {k1 - k0} samples: the samples "
+                              "go through the UDPv4 loopback, not shared memory")
+
+
+@pytest.mark.skipif(cpu_latency_limit() is None, reason=f"{CPU_LATENCY_DEVICE} not readable here")
+def test_plant_holds_the_cpu_wakeup_latency_limit_while_it_runs(observed_run) -> None:
+    run, seen, _ = observed_run
+    assert run.ok, run.error
+    assert "latency_during" in seen, "the rig finished before it could be looked at"
+    assert seen["latency_during"] == 0, seen  # rig.yaml: wakeup_latency_us 0
+    assert seen["latency_after"] == seen["latency_before"] != 0, seen  # dropped at exit
+
+
+def test_cpu_wakeup_latency_holds_the_limit_until_released(tmp_path: Path) -> None:
+    from rcrid_nodes.rawio import CpuWakeupLatency
+
+    device = tmp_path / "cpu_dma_latency"  # a plain file stands in for the PM QoS device
+    device.write_bytes(b"")
+    with CpuWakeupLatency(25, device) as hold:
+        assert hold.held and hold.reason == ""
+        assert cpu_latency_limit(device) == 25  # the int32 the kernel reads
+        fd = hold._fd  # noqa: SLF001 - the open descriptor is the request
+        os.fstat(fd)
+    assert not hold.held
+    with pytest.raises(OSError):
+        os.fstat(fd)  # closed: the kernel drops the request
+    off = CpuWakeupLatency(-1, device)
+    assert not off.acquire() and off.reason == "not requested"
+    missing = CpuWakeupLatency(0, tmp_path / "none")
+    assert not missing.acquire() and "cannot open" in missing.reason and not missing.held
+    missing.release()  # nothing held: a no-op

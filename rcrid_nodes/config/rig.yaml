@@ -12,6 +12,7 @@ plant_node:
     min_subscribers: 1          # the controller on /stage/y
     stall_timeout: 10.0         # [s] max wait for u[k]
     start_timeout: 60.0         # [s] max wait for plan and subscribers
+    wakeup_latency_us: 0        # CPU wake-up latency limit during the run (-1: none; README, "Speed")
 controller_node:
   ros__parameters:
     controller_file: ""         # empty: Cexp (rcrid_nodes.controller.cexp()) for the plan

@@ -598,6 +598,98 @@ def tight_timer_slack(slack_ns: int = 1) -> bool:
         return False
 
 
+#: Linux PM QoS device of the system-wide CPU wake-up latency limit, in microseconds
+#: (kernel Documentation/power/pm_qos_interface.rst): a limit holds while its file
+#: descriptor is open and is dropped by the kernel when it is closed or the process dies.
+CPU_LATENCY_DEVICE = Path("/dev/cpu_dma_latency")
+
+#: Largest limit the kernel accepts [us] (PM_QOS_CPU_LATENCY_DEFAULT_VALUE: no limit).
+CPU_LATENCY_NO_LIMIT = 2_000_000_000
+
+
+class CpuWakeupLatency:
+    """Hold a limit on the CPUs' wake-up latency while a lockstep run lasts (Linux PM QoS).
+
+    An idle CPU enters an idle state; waking from it to handle the next message takes the
+    state's exit latency, and on a virtual machine whose idle state halts the vCPU (e.g.
+    ``haltpoll`` with halt polling off) a wake-up is a round trip through the hypervisor.
+    The rig's loop wakes a process twice per sample (``y[k]`` to the controller, ``u[k]``
+    back), so that latency, not CPU time, bounds its real-time factor. With a limit of
+    0 us the cpuidle governor keeps idle CPUs in the polling state: a message is handled
+    at once, and the idle time is spent polling (more power; a hypervisor sees the vCPU
+    busy). This is the standard setting of real-time Linux measurements (rt-tests'
+    ``cyclictest`` holds the same device at 0). Measured here (two-core VM, ``make bench``):
+    the bare two-process ping-pong 1.6-2.0 -> 3.7-5.5 times real time.
+
+    Opening the device needs write permission (root, or a udev rule giving a group
+    access; README, "Speed"); without it nothing changes and :attr:`reason` says why.
+
+    Parameters
+    ----------
+    limit_us : int
+        The limit [us]; negative: request nothing.
+    device : pathlib.Path, optional
+        The PM QoS device (tests may pass another file).
+
+    Examples
+    --------
+    ``with CpuWakeupLatency(0) as hold: run(); print(hold.held, hold.reason)``
+    """
+
+    def __init__(self, limit_us: int, device: Path = CPU_LATENCY_DEVICE) -> None:
+        self.limit_us = int(limit_us)
+        self.device = Path(device)
+        self.reason = "not requested" if self.limit_us < 0 else ""
+        self._fd: int | None = None
+
+    @property
+    def held(self) -> bool:
+        """True while the limit is in force (the device is open and was written)."""
+        return self._fd is not None
+
+    def acquire(self) -> bool:
+        """Open the device and write the limit; False (and :attr:`reason`) if it cannot."""
+        if self.limit_us < 0 or self._fd is not None:
+            return self._fd is not None
+        try:
+            fd = os.open(self.device, os.O_WRONLY | os.O_CLOEXEC)
+        except OSError as exc:
+            self.reason = f"cannot open {self.device}: {exc.strerror or exc}"
+            return False
+        try:
+            os.write(fd, struct.pack("=i", min(self.limit_us, CPU_LATENCY_NO_LIMIT)))
+        except OSError as exc:
+            os.close(fd)
+            self.reason = f"cannot write {self.device}: {exc.strerror or exc}"
+            return False
+        self._fd, self.reason = fd, ""
+        return True
+
+    def release(self) -> None:
+        """Drop the limit (close the device); the kernel restores the system's default."""
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> CpuWakeupLatency:
+        self.acquire()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.release()
+
+
+def cpu_latency_limit(device: Path = CPU_LATENCY_DEVICE) -> int | None:
+    """The CPU wake-up latency limit in force now [us] (None if the device cannot be read)."""
+    try:
+        raw = device.read_bytes()
+    except OSError:
+        return None
+    if len(raw) >= 4:
+        return struct.unpack("=i", raw[:4])[0]
+    return None
+
+
 def node_main(factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Run a rig node the same way everywhere and turn failures into exit statuses.
 

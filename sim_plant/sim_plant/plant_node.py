@@ -31,6 +31,7 @@ from rcrid_nodes.plan import Plan
 from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_CLOCK, TOPIC_PLAN, TOPIC_U, TOPIC_Y
 from rcrid_nodes.rawio import (
     ConfigError,
+    CpuWakeupLatency,
     Heartbeat,
     IdleTimer,
     LatchedOnce,
@@ -62,6 +63,9 @@ PARAMETERS = (
     ParamSpec("start_timeout", 60.0, "max wait for the plan and the subscribers [s]", 0.1, 3600.0),
     ParamSpec("pipeline", True, "send y[k+1] before u[k] arrives when the plant has a one-sample "
               "input delay (C B = 0): a lockstep pipeline of depth two, same samples"),
+    ParamSpec("wakeup_latency_us", 0, "CPU wake-up latency limit held while the run lasts "
+              "(Linux PM QoS, /dev/cpu_dma_latency; idle CPUs poll at 0, so every sample is "
+              "handled at once); -1: leave the system's idle states alone", -1, 1_000_000),
 )
 
 
@@ -142,6 +146,7 @@ class PlantNode(Node):
         self._stall_timeout = p["stall_timeout"]
         self._pipeline = bool(p["pipeline"])
         self._start_timeout = p["start_timeout"]
+        self._wakeup_latency_us = p["wakeup_latency_us"]
         self._y_pub = self.create_publisher(JointState, TOPIC_Y, EXPERIMENT_QOS)
         self._clock_pub = self.create_publisher(Clock, TOPIC_CLOCK, EXPERIMENT_QOS)
         self._loop = RawLoop(self)
@@ -232,12 +237,26 @@ class PlantNode(Node):
         except ValueError as exc:
             raise ConfigError(f"plant_node: plan from {TOPIC_PLAN} rejected: {exc}") from exc
         pipelined = self._pipeline and sim.input_delayed
-        plan, codecs = self._plan_obj, self._codecs
-        encode_y, ts_ns, b = codecs.y.encode, codecs.sample_time_ns, codecs.block_samples
+        plan = self._plan_obj
         self.get_logger().info(
             f"lockstep start: {self._total} samples, axes {list(plan.axes)} at "
             f"{1.0 / plan.sample_time:g} Hz, {self._schedule}, plant "
             f"{self._plant_file or 'wafer stage'}{', pipeline depth 2' if pipelined else ''}")
+        with CpuWakeupLatency(self._wakeup_latency_us) as latency:
+            if latency.held:
+                self.get_logger().info(f"CPU wake-up latency limited to {latency.limit_us} us "
+                                       f"while the run lasts ({latency.device})")
+            elif self._wakeup_latency_us >= 0:
+                self.get_logger().warning(
+                    f"CPU wake-up latency not limited ({latency.reason}): the rig runs, "
+                    "slower where idle CPUs sleep deeply (README, 'Speed'); "
+                    "wakeup_latency_us:=-1 asks for nothing")
+            return self._lockstep(sim, pipelined, stop)
+
+    def _lockstep(self, sim: PlantSimulator, pipelined: bool, stop: StopRequest) -> bool:
+        """The lockstep loop over every sample of the plan (:meth:`run`)."""
+        plan, codecs, beat = self._plan_obj, self._codecs, self._heartbeat.beat
+        encode_y, ts_ns, b = codecs.y.encode, codecs.sample_time_ns, codecs.block_samples
         publish_y, publish_clock = self._y_pub.publish, self._clock_pub.publish
         spin_once, stall = self._loop.spin_once, self._stall_timeout
         t_loop = time.perf_counter()

@@ -7,6 +7,11 @@
   - shared memory plus UDPv4 restricted to 127.0.0.1
   - discovery by unicast to 127.0.0.1 only, with enough initial peers
     (participant ids) for a whole rig and the tests.
+  - no defaultUnicastLocatorList: the participant then announces a locator of
+    each user transport, so samples between processes travel by shared memory
+    (an explicit UDPv4 list here sent every sample through the loopback
+    socket instead); the UDPv4 transport's whitelist keeps its locators on
+    127.0.0.1 (tests/test_dds_loopback.py checks the sockets and the path).
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
@@ -46,13 +51,6 @@
         <transport_id>rcrid_shm</transport_id>
         <transport_id>rcrid_udp_loopback</transport_id>
       </userTransports>
-      <defaultUnicastLocatorList>
-        <locator>
-          <udpv4>
-            <address>127.0.0.1</address>
-          </udpv4>
-        </locator>
-      </defaultUnicastLocatorList>
       <builtin>
         <metatrafficUnicastLocatorList>
           <locator>
