@@ -21,6 +21,9 @@ planned_reference=True)``) + ``identify`` (the pipeline, stage breakdown from
 results.npz, summary.txt). Not included: the bare interpreter start-up (``process`` shows
 the whole interpreter's wall time beside it) and the plots, a separate stage timed on its
 own (``plots``: ``Results.save(plots=True)`` minus the same save without them).
+It is run on the default plan's bag written per sample (which every version reads) and,
+for the current code, on the same record in the rig's block format (the bag the recorder
+writes; the target is checked on that row, ``now, block bag``).
 The same is run on the code of each of :data:`BASE_REVS` (extracted with ``git archive``)
 in the same run, interleaved, best of :data:`REPEATS` each; every baseline's results are
 checked equal to the current ones (every summary number and array to 1e-12).
@@ -47,6 +50,8 @@ BASE_REVS = {"issue-12 start": "f32a93e", "main ee9a721": "ee9a721"}
 REPEATS = 2
 #: Issue 12 target for bag -> results, default plan [s].
 TARGET_S = 3.0
+#: Row of the current code on the default plan's bag in the rig's block format.
+BLOCK_ROW = "now, block bag"
 
 #: ``summary["timings"]`` key of the wall time of the stages run side by side
 #: (``rcrid_nodes.pipeline.PARALLEL_STAGES``; absent before), and those stages.
@@ -78,8 +83,12 @@ print(json.dumps({"imports": t1 - t0, "read": t2 - t1, "identify": t3 - t2, "sav
 """
 
 
-def write_default_bag(bag_dir: Path) -> float:
-    """Write the default plan's bag from the offline closed loop; return the seconds taken."""
+def write_default_bag(bag_dir: Path, blocks: bool = False) -> float:
+    """Write the default plan's bag from the offline closed loop; return the seconds taken.
+
+    ``blocks``: in the rig's block format (``/stage/block``, ``/excitation/block``: what the
+    recorder writes), else per sample (what every code version of the baselines reads).
+    """
     from rcrid_nodes.bag import ExperimentRecord, write_record
     from rcrid_nodes.controller import cexp
     from rcrid_nodes.experiment import config_path
@@ -93,7 +102,7 @@ def write_default_bag(bag_dir: Path) -> float:
     sim = simulate_closed_loop(controller, r, plan.conditions, NoiseConfig())
     write_record(bag_dir, ExperimentRecord(plan=plan, controller=controller, k=np.arange(r.shape[0]),
                                            y=sim["y"], u=sim["u"], r1=r[:, 2:], r2=r[:, :2],
-                                           source="bench"))
+                                           source="bench"), blocks=blocks)
     return time.perf_counter() - t0
 
 
@@ -188,8 +197,13 @@ def _same_results(a: Path, b: Path) -> str:
     return f"max relative difference {worst:.1e}" + (" (<= 1e-12)" if worst <= 1e-12 else " (> 1e-12!)")
 
 
-def results_rows(bag: Path) -> None:
-    """Bag -> results for the default plan: the baselines (BASE_REVS) and now, same run."""
+def results_rows(bag: Path, block_bag: Path | None = None) -> None:
+    """Bag -> results for the default plan: the baselines (BASE_REVS) and now, same run.
+
+    ``bag`` (per sample) is read by every version; ``block_bag``, the same record in the
+    rig's block format (which the baselines cannot read), by the current code only: its
+    row is the one the target is checked on (the bag the rig records).
+    """
     with tempfile.TemporaryDirectory(prefix="rcrid-bench-code-") as tmp:
         tmp = Path(tmp)
         versions: dict[str, Path] = {"now": ROOT}
@@ -200,12 +214,18 @@ def results_rows(bag: Path) -> None:
                 versions[label] = code
         tags = {name: f"v{j}" for j, name in enumerate(versions)}
         runs: dict[str, list[dict]] = {k: [] for k in versions}
+        if block_bag is not None:
+            runs[BLOCK_ROW] = []
         for i in range(REPEATS):  # interleaved, so drifting load hits all
             for name, code in versions.items():
                 runs[name].append(_run_driver(code, bag, tmp / f"{tags[name]}-{i}"))
+            if block_bag is not None:
+                runs[BLOCK_ROW].append(_run_driver(ROOT, block_bag, tmp / f"blocks-{i}"))
         best = {k: min(v, key=lambda d: d["bag_to_results"]) for k, v in runs.items()}
         same = {name: _same_results(tmp / f"{tags[name]}-0" / "noplots", tmp / "v0-0" / "noplots")
                 for name in versions if name != "now"}
+        if block_bag is not None:
+            same[BLOCK_ROW] = _same_results(tmp / "blocks-0" / "noplots", tmp / "v0-0" / "noplots")
     stages = list(best["now"]["timings"])
     for d in best.values():
         stages += [s for s in d["timings"] if s not in stages]
@@ -234,13 +254,18 @@ def results_rows(bag: Path) -> None:
                    other=d["identify"] - counted)
         print(f"{name:<20}" + "".join(
             f"{row[c]:>{width}.2f}" if c in row else f"{'-':>{width}}" for c in cols))
-    now = best["now"]["bag_to_results"]
+    target_row = BLOCK_ROW if BLOCK_ROW in best else "now"
+    now = best[target_row]["bag_to_results"]
     verdict = "MET" if now < TARGET_S else "NOT MET"
-    line = f"bag -> results {now:.2f} s, target < {TARGET_S:g} s: {verdict}"
-    print(line)
+    print(f"bag -> results ({target_row}) {now:.2f} s, target < {TARGET_S:g} s: {verdict}")
+    per_sample = best["now"]["bag_to_results"]
     for name, note in same.items():
         before = best[name]["bag_to_results"]
-        print(f"  {name}: {before:.2f} s, ratio {before / now:.2f}x; results: {note}")
+        if name == BLOCK_ROW:
+            print(f"  {name}: results against the per-sample bag's: {note}")
+            continue
+        print(f"  {name}: {before:.2f} s, ratio {before / per_sample:.2f}x to now on the same "
+              f"per-sample bag; results: {note}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -249,6 +274,7 @@ def main(argv: list[str] | None = None) -> None:
 
     argv = argv or []  # python -m bench calls main() without arguments
     tmp = None
+    block_bag = None
     if argv:
         bag = Path(argv[0])
     else:
@@ -256,12 +282,14 @@ def main(argv: list[str] | None = None) -> None:
         bag = Path(tmp.name) / "default"
         print(f"writing the default plan's bag from the offline closed loop ... "
               f"{write_default_bag(bag):.1f} s")
+        block_bag = Path(tmp.name) / "default_blocks"
+        print(f"and in the rig's block format ... {write_default_bag(block_bag, True):.1f} s")
     info = bag_info(bag)
     print(f"bag {bag}: {info['message_count']} messages, {info['duration_ns'] * 1e-9:.1f} s "
           "of sim time")
     try:
         reading_rows(bag)
-        results_rows(bag)
+        results_rows(bag, block_bag)
     finally:
         if tmp is not None:
             tmp.cleanup()

@@ -479,9 +479,18 @@ def test_plant_that_does_not_fit_the_plan_is_refused() -> None:
 
 
 def test_runner_names_a_plant_file_at_another_sample_time(tmp_path: Path, ros_domain: int) -> None:
-    """A 1 kHz plant file with the 2.5 kHz short plan: the plant node refuses it, named."""
+    """A 1 kHz plant file with the 2.5 kHz short plan: the plant node refuses it, named.
+
+    Without a controller file the runner warns that Cexp is the rigid-body design of
+    ``nominal_mass``, not one for the plant file."""
+    import io
+
+    log = io.StringIO()
     run = run_experiment(SHORT_PLAN, tmp_path / "bags" / "mismatch", domain_id=ros_domain,
-                         stall_timeout=5.0, plant_file=PLANTS / "siso_1khz.yaml")
+                         stall_timeout=5.0, plant_file=PLANTS / "siso_1khz.yaml", log=log)
+    assert ("warning: a plant file but no controller: the controller node runs Cexp designed "
+            "for a rigid body of nominal_mass = 20.0 kg per axis, not for siso_1khz.yaml"
+            in log.getvalue()), log.getvalue()
     assert not run.ok
     assert "plant_node exited with status 2" in run.error, run.error
     assert "has 0.001 s (1000 Hz), the plan 'short' has 0.0004 s (2500 Hz)" in run.error, run.error

@@ -459,6 +459,14 @@ def run_experiment(
         if log is not None:
             print(f"rcrid experiment: {text}", file=log, flush=True)
 
+    ctrl_params = node_params.get("controller_node", {}).get("ros__parameters", {})
+    if plant_path is not None and "controller_file" not in files \
+            and not ctrl_params.get("controller_file"):
+        say(f"warning: a plant file but no controller: the controller node runs Cexp "
+            f"designed for a rigid body of nominal_mass = "
+            f"{ctrl_params.get('nominal_mass', 20.0)} kg per axis, not for {plant_path.name}; "
+            "give --controller FILE designed for this plant (docs/your_own_stage.md)")
+
     def start(name: str) -> NodeProcess:
         cmd = [sys.executable, "-m", NODE_MODULES[name], "--ros-args", "--params-file",
                str(params)]
