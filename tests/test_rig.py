@@ -278,6 +278,22 @@ def test_launch_file_starts_the_same_four_nodes(repo_root: Path) -> None:
         assert f"{exe} = " in setup, f"{exe} is not a console script of {pkg}"
 
 
+def test_rig_launch_files_share_their_arguments(repo_root: Path) -> None:
+    """rig.launch.py and experiment.launch.py declare the rig's arguments from one table."""
+    from rcrid_nodes.launch_args import rig_argument_table
+
+    table = rig_argument_table(repo_root / "rcrid_nodes" / "config", "b1")
+    assert [name for name, _, _ in table] == ["plan_file", "params_file", "output_dir",
+                                              "bag_name", "plant_file", "controller_file"]
+    assert dict((n, d) for n, d, _ in table)["bag_name"] == "b1"
+    assert Path(dict((n, d) for n, d, _ in table)["params_file"]).is_file()
+    for launch in ("rig.launch.py", "experiment.launch.py"):
+        src = (repo_root / "rcrid_nodes" / "launch" / launch).read_text()
+        assert "rig_arguments(config)" in src, launch
+        for name, _, _ in table:  # declared once, there, not again in the file
+            assert f'DeclareLaunchArgument("{name}"' not in src, (launch, name)
+
+
 def test_controller_node_refuses_controller_that_does_not_stabilise(tmp_path: Path,
                                                                     ros_env: dict[str, str]) -> None:
     from rcrid_nodes.controller import cexp, save_controller

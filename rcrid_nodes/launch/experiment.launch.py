@@ -22,7 +22,6 @@ Arguments: ``plan_file``, ``params_file``, ``output_dir``, ``bag_name`` (default
 and controller; empty: the params file's, by default the wafer stage and Cexp).
 """
 
-from datetime import datetime
 from pathlib import Path
 
 #: The rig's publishing nodes (their default ``min_subscribers``: config/rig.yaml).
@@ -64,18 +63,12 @@ def generate_launch_description():
     from launch.substitutions import LaunchConfiguration
     from launch_ros.actions import Node
 
+    from rcrid_nodes.launch_args import rig_arguments
     from rcrid_nodes.ros_env import dds_variables
 
     config = Path(get_package_share_directory("rcrid_nodes")) / "config"
-    stamp = datetime.now().strftime("rcrid_%Y%m%d_%H%M%S")
     args = [
-        DeclareLaunchArgument("plan_file", default_value=str(config / "default_plan.yaml"),
-                              description="experiment plan YAML"),
-        DeclareLaunchArgument("params_file", default_value=str(config / "rig.yaml"),
-                              description="ROS 2 params file for the four rig nodes"),
-        DeclareLaunchArgument("output_dir", default_value="bags",
-                              description="directory the bag directory is created in"),
-        DeclareLaunchArgument("bag_name", default_value=stamp, description="bag directory name"),
+        *rig_arguments(config),
         DeclareLaunchArgument("results_dir", default_value="",
                               description="results folder ('' = results/<bag_name>)"),
         DeclareLaunchArgument("config", default_value="", description="pipeline config YAML"),
@@ -83,12 +76,6 @@ def generate_launch_description():
                               description="serve the Foxglove live view on 127.0.0.1"),
         DeclareLaunchArgument("live_view_port", default_value="8765",
                               description="live view port (0 = any free port)"),
-        DeclareLaunchArgument("plant_file", default_value="",
-                              description="plant file the plant node simulates ('' = the "
-                                          "params file's, by default the wafer stage)"),
-        DeclareLaunchArgument("controller_file", default_value="",
-                              description="controller file ('' = the params file's, by "
-                                          "default Cexp)"),
     ]
     env = [  # DDS on 127.0.0.1 only, as for every process rcrid starts
         *(SetEnvironmentVariable(k, v) for k, v in dds_variables().items()),

@@ -13,7 +13,6 @@ by default the built-in wafer stage and Cexp).
 Example: ``ros2 launch rcrid_nodes rig.launch.py plan_file:=/path/short_plan.yaml``.
 """
 
-from datetime import datetime
 from pathlib import Path
 
 
@@ -22,7 +21,6 @@ def generate_launch_description():
     from ament_index_python.packages import get_package_share_directory
     from launch import LaunchDescription
     from launch.actions import (
-        DeclareLaunchArgument,
         EmitEvent,
         OpaqueFunction,
         RegisterEventHandler,
@@ -34,27 +32,12 @@ def generate_launch_description():
     from launch.substitutions import LaunchConfiguration
     from launch_ros.actions import Node
 
+    from rcrid_nodes.launch_args import rig_arguments
     from rcrid_nodes.ros_env import dds_variables
 
     config = Path(get_package_share_directory("rcrid_nodes")) / "config"
     params = LaunchConfiguration("params_file")
-    args = [
-        DeclareLaunchArgument("plan_file", default_value=str(config / "default_plan.yaml"),
-                              description="experiment plan YAML"),
-        DeclareLaunchArgument("params_file", default_value=str(config / "rig.yaml"),
-                              description="ROS 2 params file for the four nodes"),
-        DeclareLaunchArgument("output_dir", default_value="bags",
-                              description="directory the bag directory is created in"),
-        DeclareLaunchArgument("bag_name",
-                              default_value=datetime.now().strftime("rcrid_%Y%m%d_%H%M%S"),
-                              description="bag directory name"),
-        DeclareLaunchArgument("plant_file", default_value="",
-                              description="plant file the plant node simulates ('' = the "
-                                          "params file's, by default the wafer stage)"),
-        DeclareLaunchArgument("controller_file", default_value="",
-                              description="controller file ('' = the params file's, by "
-                                          "default Cexp)"),
-    ]
+    args = rig_arguments(config)
     env = [  # DDS on 127.0.0.1 only, as for every process rcrid starts
         *(SetEnvironmentVariable(k, v) for k, v in dds_variables().items()),
     ]
