@@ -105,8 +105,10 @@ def reference_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return d / "mini"
 
 
-def _replay(bag: Path, tmp_path: Path, ros_env: dict[str, str], timeout: float = 300.0):
-    """Run listener, identification node and player; return their outcomes."""
+def _replay(bag: Path, tmp_path: Path, ros_env: dict[str, str], timeout: float = 300.0,
+            rate: float = 0.0):
+    """Run listener, identification node and player (``rate``: 0 = fastest); return their
+    outcomes."""
     out = tmp_path / "listener.pkl"
     listener = subprocess.Popen([sys.executable, "-c", RESULT_SUBSCRIBER, str(out), str(timeout)],
                                 env=ros_env, stdout=subprocess.PIPE, text=True)
@@ -121,7 +123,7 @@ def _replay(bag: Path, tmp_path: Path, ros_env: dict[str, str], timeout: float =
         )
         assert listener.stdout.readline().strip() == "SEEN"
         player = subprocess.run(
-            [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}", "-p", "rate:=0.0",
+            [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}", "-p", f"rate:={rate}",
              "-p", "wait_for_subscribers:=1"],
             env=ros_env, capture_output=True, text=True, timeout=120,
         )
@@ -167,6 +169,28 @@ def test_replayed_results_equal_offline(reference_bag: Path, tmp_path: Path, ros
     for name in names:
         np.testing.assert_array_equal(live.arrays[name], offline.arrays[name], err_msg=name)
     assert live.summary["gamma"] == offline.summary["gamma"]
+
+
+def test_fit_during_the_run_gives_the_same_results(reference_bag: Path, tmp_path: Path,
+                                                   ros_env: dict[str, str]) -> None:
+    """Replayed at 2x real time (3.6 s of samples in 1.8 s): the node fits the nominal model
+    once the identification experiments (the first 2000 samples) are in, while the
+    validation experiments replay, and the identification after the last sample takes
+    that fit (timings: 'fit (same data as before)'). Every number equals the offline one."""
+    from rcrid_nodes.pipeline import identify
+    from rcrid_nodes.results import Results
+
+    offline = identify([read_bag(reference_bag)])
+    code, err, result, _topics, _statuses = _replay(reference_bag, tmp_path, ros_env, rate=2.0)
+    assert code == 0, err
+    assert "fitting the nominal model while the validation experiments run" in err, err
+    live = Results.load(tmp_path / "live")
+    assert "fit (same data as before)" in live.summary["timings"], live.summary["timings"]
+    assert "fit" not in live.summary["timings"], live.summary["timings"]
+    for key in ("gamma", "J_nominal", "J_bound", "J_wc", "criterion", "order"):
+        assert live.summary[key] == offline.summary[key], key
+    for name, want in offline.arrays.items():
+        np.testing.assert_array_equal(live.arrays[name], want, err_msg=name)
 
 
 def test_lost_sample_is_an_error_and_nothing_is_published(tmp_path: Path, ros_env: dict[str, str]) -> None:

@@ -277,6 +277,39 @@ class SampleCollector:
                 )
         return Progress(n, self.plan.total_samples, "", -1, 0, False)
 
+    def experiments_complete(self, purpose: str) -> bool:
+        """True once every sample of every ``purpose`` experiment arrived (plan and controller too).
+
+        False when the plan has no such experiment.
+        """
+        if self.plan is None or self.controller is None:
+            return False
+        group = self.plan.by_purpose(purpose)
+        return bool(group) and min(self._next.values()) >= max(e.stop_sample for e in group)
+
+    def snapshot(self) -> Any:
+        """An :class:`~rcrid_nodes.record.ExperimentRecord` of the run so far (copies).
+
+        The whole plan and ``k = 0 .. total_samples - 1``, with NaN where no sample arrived
+        yet: for work on the experiments already complete while the run goes on (the
+        identification node fits the nominal model from the identification experiments
+        during the validation experiments; :func:`rcrid_nodes.pipeline.identify_nominal`
+        reads those experiments' samples only).
+
+        Raises
+        ------
+        CollectorError
+            Before the plan and the controller arrived.
+        """
+        from rcrid_nodes.record import ExperimentRecord
+
+        if self.plan is None or self.controller is None:
+            raise CollectorError(f"{self.source}: no snapshot before the plan and the controller")
+        return ExperimentRecord(
+            plan=self.plan, controller=self.controller,
+            k=np.arange(self.plan.total_samples, dtype=np.int64), source=self.source,
+            **{field: self._values[t].copy() for t, field in SAMPLE_FIELDS.items()})
+
     def record(self) -> Any:
         """The :class:`~rcrid_nodes.record.ExperimentRecord` of the complete run.
 

@@ -14,9 +14,19 @@ All or nothing: results are published only after the pipeline finished, every me
 built and the files were written; any failure publishes an ERROR status naming it and no
 result topic at all.
 
+Fit during the run (``fit_during_run``, default on): as soon as every sample of the
+identification experiments arrived, and validation experiments are still to come, a
+second worker thread runs :func:`rcrid_nodes.pipeline.identify_nominal` (steps 1-3: the
+factorizations, the identification FRF and the fit) on a snapshot of the run. The
+pipeline keeps that result under a digest of everything it depends on (plan, options,
+Cexp and the identification samples), so :func:`~rcrid_nodes.pipeline.identify` after the
+last sample takes it instead of fitting again: the same numbers, about a second sooner
+(results timings: ``fit (same data as before)``). Should the early fit fail, the one
+after the run repeats it and reports the error.
+
 Parameters (``ros2 param describe`` shows the ranges): ``results_dir``, ``write_plots``,
-``config``, ``source``, ``status_period``, ``exit_when_done``, ``live_view``,
-``live_view_port``, ``live_view_decimation`` (:mod:`rcrid_nodes.live_view`).
+``config``, ``source``, ``status_period``, ``exit_when_done``, ``fit_during_run``,
+``live_view``, ``live_view_port``, ``live_view_decimation`` (:mod:`rcrid_nodes.live_view`).
 """
 
 from __future__ import annotations
@@ -44,6 +54,9 @@ PARAMS = (
     ParamSpec("source", "live", "name of the data source recorded in the results"),
     ParamSpec("status_period", 0.5, "seconds between status messages", low=0.05, high=60.0),
     ParamSpec("exit_when_done", False, "exit after publishing the results (or an error)"),
+    ParamSpec("fit_during_run", True, "fit the nominal model as soon as the identification "
+              "experiments are complete, while the validation experiments run (same results, "
+              "sooner after the last sample)"),
     ParamSpec("live_view", False, "serve the live view (Foxglove WebSocket on 127.0.0.1)"),
     ParamSpec("live_view_port", DEFAULT_PORT, "live view TCP port (0 = any free; a taken "
               "port falls back to a free one)", low=0, high=65535),
@@ -85,6 +98,8 @@ class IdentificationNode(Node):
         self.stage = ("", 0.0)  # pipeline progress, written by the worker thread
         self.worker: threading.Thread | None = None
         self.outcome: tuple[Any, str | None] | None = None  # (results, error) from the worker
+        self.early_fit: threading.Thread | None = None  # fit_during_run's worker
+        self.early_fit_considered = not self.params["fit_during_run"]
         self.t_identify = 0.0
         self.live = self._start_live_view()
         self.next_live = 0.0
@@ -141,6 +156,8 @@ class IdentificationNode(Node):
             self.loop.spin_once(0.05)
             if self.state == "collecting" and self.collector.complete:
                 self.start_identification()
+            elif self.state == "collecting" and not self.early_fit_considered:
+                self.maybe_fit_early()
             if self.worker is not None and not self.worker.is_alive() and self.outcome is not None:
                 self.finish_identification()
             now = time.monotonic()
@@ -160,6 +177,40 @@ class IdentificationNode(Node):
                 return True
         return False
 
+    def maybe_fit_early(self) -> None:
+        """Start the fit of the nominal model once the identification experiments are in.
+
+        Only while validation experiments are still to come (else the run is about to end
+        and :meth:`start_identification` fits anyway); considered once per run.
+        """
+        c = self.collector
+        if not c.experiments_complete("identification"):
+            return
+        self.early_fit_considered = True
+        if max(e.stop_sample for e in c.plan.by_purpose("identification")) >= c.plan.total_samples:
+            return  # nothing comes after them
+        try:
+            record = c.snapshot()
+        except RcridError:
+            return
+        self.get_logger().info("identification experiments complete: fitting the nominal "
+                               "model while the validation experiments run")
+        self.early_fit = threading.Thread(target=self.fit_early, args=(record,), daemon=True)
+        self.early_fit.start()
+
+    def fit_early(self, record: Any) -> None:
+        """Worker thread of ``fit_during_run``: steps 1-3, kept by the pipeline for later."""
+        try:
+            from rcrid_nodes.pipeline import identify_nominal
+
+            t0 = time.monotonic()
+            identify_nominal([record], self.config)
+            self.get_logger().info(f"nominal model fitted during the run in "
+                                   f"{time.monotonic() - t0:.2f} s")
+        except Exception as exc:  # the identification after the run repeats it and reports
+            self.get_logger().info(f"fit during the run did not complete ({type(exc).__name__}: "
+                                   f"{exc}); the identification after the run repeats it")
+
     def start_identification(self) -> None:
         """Build the record of the complete run and start the pipeline in a worker thread."""
         try:
@@ -178,6 +229,8 @@ class IdentificationNode(Node):
         try:
             from rcrid_nodes.pipeline import identify
 
+            if self.early_fit is not None:  # its fit is the first step's: not twice at once
+                self.early_fit.join()
             results = identify([record], self.config, progress=self.on_progress)
             self.outcome = (results, None)
         except Exception as exc:  # any failure must reach the status, never kill silently
