@@ -89,19 +89,13 @@ def write_default_bag(bag_dir: Path, blocks: bool = False) -> float:
     ``blocks``: in the rig's block format (``/stage/block``, ``/excitation/block``: what the
     recorder writes), else per sample (what every code version of the baselines reads).
     """
-    from rcrid_nodes.bag import ExperimentRecord, write_record
-    from rcrid_nodes.controller import cexp
+    from rcrid_nodes.bag import write_record
     from rcrid_nodes.experiment import config_path
-    from rcrid_nodes.plan import load_plan, plan_signal
-    from sim_plant.model import NoiseConfig, simulate_closed_loop
+    from rcrid_nodes.plan import load_plan
+    from sim_plant.model import simulated_record
 
     t0 = time.perf_counter()
-    plan = load_plan(config_path("default_plan.yaml"))
-    controller = cexp()
-    r = plan_signal(plan)
-    sim = simulate_closed_loop(controller, r, plan.conditions, NoiseConfig())
-    write_record(bag_dir, ExperimentRecord(plan=plan, controller=controller, k=np.arange(r.shape[0]),
-                                           y=sim["y"], u=sim["u"], r1=r[:, 2:], r2=r[:, :2],
+    write_record(bag_dir, simulated_record(load_plan(config_path("default_plan.yaml")),
                                            source="bench"), blocks=blocks)
     return time.perf_counter() - t0
 

@@ -19,22 +19,16 @@ from pathlib import Path
 
 import numpy as np
 
-from rcrid_nodes.bag import ExperimentRecord
-from rcrid_nodes.controller import cexp
 from rcrid_nodes.experiment import config_path
 from rcrid_nodes.pipeline import PipelineConfig, identify
-from rcrid_nodes.plan import load_plan, plan_signal
+from rcrid_nodes.plan import load_plan
 from rcrid_nodes.synthesis import SynthesisProblem, certify, hinf_problem, synthesize
-from sim_plant.model import NoiseConfig, simulate_closed_loop
+from sim_plant.model import NoiseConfig, simulated_record
 
 
 def _demo_problem(out: Path) -> SynthesisProblem:
-    plan = load_plan(config_path("default_plan.yaml"))
-    C = cexp()
-    r = plan_signal(plan)
-    sim = simulate_closed_loop(C, r, plan.conditions, NoiseConfig(seed=7))
-    record = ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
-                              u=sim["u"], r1=r[:, 2:], r2=r[:, :2], source="bench")
+    record = simulated_record(load_plan(config_path("default_plan.yaml")), NoiseConfig(seed=7),
+                              source="bench")
     identify([record], PipelineConfig.from_yaml(config_path("pipeline.yaml"))).save(
         out, plots=False)
     return SynthesisProblem.from_results(out)

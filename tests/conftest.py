@@ -107,23 +107,8 @@ def repo_root() -> Path:
 
 
 def simulated_record(plan, noise=None, controller=None, source: str = "simulated", stage=None):
-    """ExperimentRecord of ``plan`` from the offline closed loop of the true plant.
+    """ExperimentRecord of ``plan`` from the offline closed loop of the true plant
+    (:func:`sim_plant.model.simulated_record`: the data the rig would record)."""
+    from sim_plant.model import simulated_record as record
 
-    ``sim_plant.model.simulate_closed_loop`` with Cexp (or ``controller``) and the plan's
-    excitation and operating-condition schedule: the data the rig would record. ``stage``
-    is a ``sim_plant.model.ModalStage`` (e.g. ``sim_plant.zoo.ZOO[i].stage``), default the
-    wafer stage.
-    """
-    import numpy as np
-
-    from rcrid_nodes.bag import ExperimentRecord
-    from rcrid_nodes.controller import cexp
-    from rcrid_nodes.plan import plan_signal
-    from sim_plant.model import NoiseConfig, simulate_closed_loop
-
-    C = cexp() if controller is None else controller
-    r = plan_signal(plan)
-    kw = {} if stage is None else {"stage": stage}
-    sim = simulate_closed_loop(C, r, plan.conditions, NoiseConfig() if noise is None else noise, **kw)
-    return ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
-                            u=sim["u"], r1=r[:, 2:], r2=r[:, :2], source=source)
+    return record(plan, noise, controller, source, stage)

@@ -42,17 +42,10 @@ def _cli(argv: list[str]) -> str:
 
 
 def _record(plan: Any, variant: Any, seed: int, source: str) -> Any:
-    from rcrid_nodes.bag import ExperimentRecord
-    from rcrid_nodes.controller import cexp
-    from rcrid_nodes.plan import plan_signal
-    from sim_plant.model import NoiseConfig, simulate_closed_loop
+    from sim_plant.model import NoiseConfig, simulated_record
 
-    C = cexp()
-    r = plan_signal(plan)
     noise = NoiseConfig(variant.noise.measurement_std, variant.noise.disturbance_std, seed)
-    sim = simulate_closed_loop(C, r, plan.conditions, noise, stage=variant.stage, method="blocks")
-    return ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
-                            u=sim["u"], r1=r[:, 2:], r2=r[:, :2], source=source)
+    return simulated_record(plan, noise, source=source, stage=variant.stage, method="blocks")
 
 
 def _interval_of(f_dense: np.ndarray, f_grid: np.ndarray) -> np.ndarray:

@@ -83,6 +83,7 @@ import functools
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import control
 import numpy as np
@@ -1329,3 +1330,38 @@ def simulate_closed_loop(
         u[k0:k1] = out[: k1 - k0, n:]
         x0 = np.asarray(resp.states)[:, k1 - k0]
     return {"y": y, "u": u}
+
+
+def simulated_record(plan: Any, noise: NoiseConfig | None = None,
+                     controller: control.StateSpace | None = None, source: str = "simulated",
+                     stage: Stage | None = None, method: str = "dlsim") -> Any:
+    """The :class:`~rcrid_nodes.record.ExperimentRecord` a rig run of ``plan`` would record.
+
+    :func:`simulate_closed_loop` of the true plant with Cexp (or ``controller``), the plan's
+    excitation (:func:`rcrid_nodes.plan.plan_signal`) and its operating-condition schedule.
+
+    Parameters
+    ----------
+    plan : rcrid_nodes.plan.Plan
+        The resolved plan.
+    noise : NoiseConfig, optional
+        Noise levels and seed (default :class:`NoiseConfig()`).
+    controller : control.StateSpace, optional
+        The controller closing the loop (default :func:`rcrid_nodes.controller.cexp`).
+    source : str
+        ``ExperimentRecord.source``.
+    stage : Stage, optional
+        The true plant (default the wafer stage; e.g. ``sim_plant.zoo.ZOO[i].stage``).
+    method : str
+        :func:`simulate_closed_loop`'s ``method``.
+    """
+    from rcrid_nodes.controller import cexp
+    from rcrid_nodes.plan import plan_signal
+    from rcrid_nodes.record import ExperimentRecord
+
+    C = cexp() if controller is None else controller
+    r = plan_signal(plan)
+    sim = simulate_closed_loop(C, r, plan.conditions, NoiseConfig() if noise is None else noise,
+                               stage=WAFER_STAGE if stage is None else stage, method=method)
+    return ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
+                            u=sim["u"], r1=r[:, 2:], r2=r[:, :2], source=source)
