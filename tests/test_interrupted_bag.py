@@ -1,7 +1,9 @@
 """An interrupted run is analysable: topics cut to their common complete range (issue 10, item 4).
 
 After Ctrl-C, SIGTERM, SIGKILL or a node fault the recorder finalises its bag, but r1 / r2
-(published ahead by the excitation node) run up to ~100 samples ahead of y / u. Without
+(published ahead by the excitation node) run ahead of y / u: up to ~100 samples in the
+per-sample bags of earlier versions, ``lead_blocks`` blocks (1000 samples) in the rig's block
+bags (``test_block_bag_of_an_interrupted_run``). Without
 ``allow_truncated`` that stays a named ``IndexRangeMismatchError``; with it every sample
 topic is cut to the samples present on all of them (from index 0, no gap), with a warning
 saying what was cut, and ``rcrid analyze --allow-truncated`` uses every complete experiment.
@@ -80,3 +82,23 @@ def test_analyze_uses_every_complete_experiment(interrupted, tmp_path: Path) -> 
     summary = json.loads((out / "results.json").read_text())["summary"]
     assert summary["experiments_left_out"] == ["val_corner_r1x"]
     assert any(g.endswith(":x_far") for g in summary["validation_groups"])
+
+
+def test_block_bag_of_an_interrupted_run(interrupted, tmp_path: Path) -> None:
+    """The rig's block bag: /excitation/block runs lead_blocks (4) blocks, 1000 samples,
+    ahead of /stage/block; the same error without the flag, the same cut with it."""
+    _, record = interrupted
+    lead = 4 * 250
+    skip = {("/stage/block", k) for k in range(STOP - lead, STOP, 250)}
+    bag = write_record(tmp_path / "stopped_blocks", record, skip=skip, blocks=True)
+    with pytest.raises(IndexRangeMismatchError,
+                       match=r"different index ranges: /stage/block 0\.\.9499, "
+                             r"/excitation/block 0\.\.10499.*allow_truncated=True"):
+        read_bag(bag)
+    with pytest.warns(TruncatedBagWarning) as caught:
+        rec = read_bag(bag, allow_truncated=True)
+    text = " ".join(str(w.message) for w in caught)
+    assert "common complete range 0..9499 (samples dropped: /excitation/block 1000)" in text, text
+    for field in ("y", "u", "r1", "r2"):
+        np.testing.assert_array_equal(np.asarray(getattr(rec, field)),
+                                      getattr(record, field)[:STOP - lead], err_msg=field)
