@@ -71,33 +71,39 @@ def write_small_bag(bag_dir: Path, n: int, ts_ns: int = DEFAULT_SAMPLE_TIME_NS,
             w.write("/stage/block", t, codec.encode(k, values[k:k + 1, 2], values[k:k + 1, 3]))
 
 
+def _listen_and_play(tmp_path: Path, ros_env: dict[str, str], bag: Path, count: int,
+                     player_params: tuple[str, ...], stall: float = 0.0,
+                     wait_s: float = 60.0) -> tuple[list, subprocess.CompletedProcess, float]:
+    """A listener process for ``count`` messages, then the player on ``bag`` with
+    ``player_params`` (``name:=value``); returns (received, player outcome, player seconds)."""
+    out = tmp_path / f"received_{bag.name}.pkl"
+    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(out), str(count), str(wait_s),
+                            str(stall)], env=ros_env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert sub.stdout.readline().strip() == "READY"
+        t0 = time.monotonic()
+        args = [a for p in (f"bag:={bag}", *player_params) for a in ("-p", p)]
+        player = subprocess.run([str(VENV_BIN / "player_node"), "--ros-args", *args],
+                                env=ros_env, capture_output=True, text=True, timeout=120)
+        elapsed = time.monotonic() - t0
+        assert player.returncode == 0, player.stderr
+        assert sub.wait(timeout=wait_s + 30) == 0
+    finally:
+        if sub.poll() is None:
+            sub.kill()
+    with out.open("rb") as fh:
+        return pickle.load(fh), player, elapsed
+
+
 def _run_replay(
     tmp_path: Path, ros_env: dict[str, str], n: int, rate: float, stall: float = 0.0
 ) -> tuple[list, list, str]:
     bag = tmp_path / f"bag_rate{rate}"
     write_small_bag(bag, n)
     expected = [m for m in iter_raw_messages(bag) if m[0] != "/clock"]  # not subscribed
-    out = tmp_path / f"received_{rate}.pkl"
-    sub = subprocess.Popen(
-        [sys.executable, "-c", SUBSCRIBER, str(out), str(len(expected)), "60", str(stall)],
-        env=ros_env, stdout=subprocess.PIPE, text=True,
-    )
-    try:
-        assert sub.stdout.readline().strip() == "READY"
-        t0 = time.monotonic()
-        player = subprocess.run(
-            [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}", "-p", f"rate:={rate}",
-             "-p", "wait_for_subscribers:=1", "-p", "wait_timeout:=30.0"],
-            env=ros_env, capture_output=True, text=True, timeout=120,
-        )
-        elapsed = time.monotonic() - t0
-        assert player.returncode == 0, player.stderr
-        assert sub.wait(timeout=90) == 0
-    finally:
-        if sub.poll() is None:
-            sub.kill()
-    with out.open("rb") as fh:
-        received = pickle.load(fh)
+    received, player, elapsed = _listen_and_play(
+        tmp_path, ros_env, bag, len(expected),
+        (f"rate:={rate}", "wait_for_subscribers:=1", "wait_timeout:=30.0"), stall)
     return expected, received, f"{elapsed:.2f} s; {player.stdout.strip()}"
 
 
@@ -133,25 +139,12 @@ def test_player_real_time_rate(tmp_path: Path, ros_env: dict[str, str]) -> None:
     n, ts_ns = 400, 1_000_000
     bag = tmp_path / "rt"
     write_small_bag(bag, n, ts_ns, axes=("x",))
-    out = tmp_path / "rt.pkl"
-    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(out), str(2 * n + 2), "30", "0"],
-                           env=ros_env, stdout=subprocess.PIPE, text=True)
-    try:
-        assert sub.stdout.readline().strip() == "READY"
-        player = subprocess.run(
-            [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}", "-p", "rate:=1.0"],
-            env=ros_env, capture_output=True, text=True, timeout=60,
-        )
-        assert player.returncode == 0, player.stderr
-        assert sub.wait(timeout=40) == 0
-    finally:
-        if sub.poll() is None:
-            sub.kill()
+    received, player, _ = _listen_and_play(tmp_path, ros_env, bag, 2 * n + 2, ("rate:=1.0",),
+                                           wait_s=30.0)
     _done, count, seconds = player.stdout.split()[-3:]
     assert int(count) == 3 * n + 2  # the clock too
     assert float(seconds) >= (n - 1) * ts_ns * 1e-9 * 0.98
-    with out.open("rb") as fh:
-        _check_lossless([m for m in iter_raw_messages(bag) if m[0] != "/clock"], pickle.load(fh))
+    _check_lossless([m for m in iter_raw_messages(bag) if m[0] != "/clock"], received)
 
 
 @pytest.mark.parametrize("legacy", [False, True], ids=["joint_state", "legacy_xy"])
@@ -168,21 +161,7 @@ def test_a_per_sample_bag_is_replayed_as_blocks(tmp_path: Path, ros_env: dict[st
                        legacy=legacy)
     record = read_bag(bag)
     n_blocks = -(-record.n_samples // 250)
-    out = tmp_path / "blocks.pkl"
-    sub = subprocess.Popen([sys.executable, "-c", SUBSCRIBER, str(out), str(2 * n_blocks + 2),
-                            "60", "0"], env=ros_env, stdout=subprocess.PIPE, text=True)
-    try:
-        assert sub.stdout.readline().strip() == "READY"
-        player = subprocess.run(
-            [str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}", "-p", "rate:=0.0"],
-            env=ros_env, capture_output=True, text=True, timeout=120)
-        assert player.returncode == 0, player.stderr
-        assert sub.wait(timeout=90) == 0
-    finally:
-        if sub.poll() is None:
-            sub.kill()
-    with out.open("rb") as fh:
-        received = pickle.load(fh)
+    received, _, _ = _listen_and_play(tmp_path, ros_env, bag, 2 * n_blocks + 2, ("rate:=0.0",))
     latched = {t: b for t, _, b in iter_raw_messages(bag, topics=["/experiment/plan",
                                                                  "/controller/cexp"])}
     codec = BlockCodec(tuple(record.plan.axes), DEFAULT_SAMPLE_TIME_NS)
