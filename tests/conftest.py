@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from rcrid_nodes.ros_env import ros_environment
+from rcrid_nodes.ros_env import remove_stale_shm_segments, ros_environment
 
 REPO = Path(__file__).resolve().parents[1]
 _LOCK_DIR = Path("/tmp/rcrid-domains")
@@ -112,3 +112,10 @@ def simulated_record(plan, noise=None, controller=None, source: str = "simulated
     from sim_plant.model import simulated_record as record
 
     return record(plan, noise, controller, source, stage)
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    """Remove the shared-memory segments of the DDS processes the tests killed (SIGKILL
+    leaves a participant's 4 MiB segment in /dev/shm; the runner also does this before
+    every run)."""
+    remove_stale_shm_segments(min_age_s=5.0)

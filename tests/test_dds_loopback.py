@@ -236,3 +236,73 @@ def test_cpu_wakeup_latency_holds_the_limit_until_released(tmp_path: Path) -> No
     missing = CpuWakeupLatency(0, tmp_path / "none")
     assert not missing.acquire() and "cannot open" in missing.reason and not missing.held
     missing.release()  # nothing held: a no-op
+
+
+def test_stale_shared_memory_segments_are_removed(tmp_path: Path) -> None:
+    """A segment whose lock file nobody holds (its process died) is removed; a locked one
+    (a live participant), a new one and other files are not."""
+    import fcntl
+    import time
+
+    from rcrid_nodes.ros_env import remove_stale_shm_segments
+
+    def segment(name: str, age_s: float, size: int = 8192) -> Path:
+        (tmp_path / name).write_bytes(b"\x01" * size)
+        lock = tmp_path / f"{name}_el"
+        lock.write_bytes(b"")
+        old = time.time() - age_s
+        os.utime(lock, (old, old))
+        return lock
+
+    segment("fastrtps_00000000000000aa", 3600)  # dead owner
+    live = segment("fastrtps_00000000000000bb", 3600)
+    segment("fastrtps_00000000000000cc", 1)  # being created: too new to judge
+    (tmp_path / "fastrtps_port7411").write_bytes(b"p")
+    (tmp_path / "other_el").write_bytes(b"")
+    with open(live, "ab") as held:
+        fcntl.flock(held, fcntl.LOCK_EX)  # as the owner does while it lives
+        done = remove_stale_shm_segments(tmp_path, min_age_s=60.0)
+    assert done.segments == 1 and done.bytes_freed >= 8192, done
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == ["fastrtps_00000000000000bb", "fastrtps_00000000000000bb_el",
+                    "fastrtps_00000000000000cc", "fastrtps_00000000000000cc_el",
+                    "fastrtps_port7411", "other_el"], left
+
+
+def test_a_killed_participant_leaves_a_segment_the_runner_removes(ros_env: dict[str, str]) -> None:
+    """SIGKILL leaves a Fast DDS participant's 4 MiB segment in /dev/shm; the cleanup the
+    runner does before every run removes it (and never a live participant's)."""
+    import signal
+    import time
+
+    from rcrid_nodes.ros_env import SHM_DIR, remove_stale_shm_segments
+
+    if not SHM_DIR.is_dir():
+        pytest.skip(f"{SHM_DIR} missing")
+
+    def segment_locks() -> set[str]:
+        return {p.name for p in SHM_DIR.glob("fastrtps_*_el")
+                if re.fullmatch(r"fastrtps_[0-9a-z]{16}_el", p.name)}
+
+    before = segment_locks()
+    code = ("import rclpy, time; rclpy.init(); n = rclpy.create_node('doomed'); "
+            "print('UP', flush=True); time.sleep(60)")
+    proc = subprocess.Popen([sys.executable, "-c", code], env=ros_env, stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout.readline().strip() == "UP"
+        mine = segment_locks() - before
+        assert len(mine) == 1, f"the participant created no (or several) segments: {mine}"
+        remove_stale_shm_segments(min_age_s=0.0)
+        assert mine <= segment_locks(), "a live participant's segment was removed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    time.sleep(0.2)
+    assert mine <= segment_locks(), "SIGKILL left no segment (nothing to clean?)"
+    done = remove_stale_shm_segments(min_age_s=0.0)
+    assert done.segments >= 1 and done.bytes_freed >= 1 << 20, done
+    lock = next(iter(mine))
+    assert not (SHM_DIR / lock).exists() and not (SHM_DIR / lock[:-3]).exists(), lock

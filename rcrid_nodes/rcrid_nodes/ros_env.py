@@ -7,6 +7,9 @@ path is checked here and the rig test checks the bound sockets with ``ss``.
 from __future__ import annotations
 
 import os
+import re
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 #: Discovery range that does not make Jazzy's rmw add its own unrestricted UDP transport.
@@ -64,6 +67,68 @@ def ros_environment(domain_id: int | None = None, base: dict | None = None) -> d
     env.setdefault("ROS_DOMAIN_ID", "0")
     env.setdefault("PYTHONUNBUFFERED", "1")
     return env
+
+
+#: Where Fast DDS keeps its shared-memory files on Linux (the SHM transport's segments).
+SHM_DIR = Path("/dev/shm")
+
+#: A Fast DDS segment's lock file: ``fastrtps_<16 hex>_el``, locked (flock) by its owner
+#: while the owner lives; the segment itself is the same name without ``_el``.
+_SEGMENT_LOCK = re.compile(r"^fastrtps_[0-9a-z]{16}_el$")
+
+
+@dataclass(frozen=True)
+class ShmCleanup:
+    """What :func:`remove_stale_shm_segments` removed."""
+
+    segments: int
+    bytes_freed: int
+
+
+def remove_stale_shm_segments(shm_dir: Path = SHM_DIR, min_age_s: float = 60.0) -> ShmCleanup:
+    """Remove the shared-memory segments of Fast DDS participants whose process died.
+
+    Every participant creates a segment (4 MiB with rcrid's profile) and removes it when it
+    exits; a process killed with SIGKILL (or crashed) leaves it behind in ``/dev/shm``,
+    i.e. in memory, until the machine restarts. A segment is stale when its lock file is
+    not locked: the owner holds an exclusive ``flock`` on it while it lives (the rule
+    eProsima's ``fastdds shm clean`` applies). Files younger than ``min_age_s`` are left
+    alone (a participant that is being created may not hold its lock yet). Ports (small,
+    reused by number) are left to Fast DDS. The runner calls this before every run.
+
+    Parameters
+    ----------
+    shm_dir : pathlib.Path
+        The shared-memory folder.
+    min_age_s : float
+        Minimum age of a lock file [s] (by its modification time) to be considered.
+
+    Returns
+    -------
+    ShmCleanup
+        Segments removed and the bytes they held.
+    """
+    import fcntl
+
+    now, removed, freed = time.time(), 0, 0
+    try:
+        names = [p for p in shm_dir.iterdir() if _SEGMENT_LOCK.match(p.name)]
+    except OSError:
+        return ShmCleanup(0, 0)
+    for lock in names:
+        segment = lock.with_name(lock.name[:-3])
+        try:
+            if now - lock.stat().st_mtime < min_age_s:
+                continue
+            with open(lock, "ab") as fd:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # fails while the owner lives
+                size = segment.stat().st_blocks * 512 if segment.exists() else 0
+                segment.unlink(missing_ok=True)
+                lock.unlink(missing_ok=True)
+        except OSError:
+            continue  # locked (alive), gone meanwhile, or not ours to remove
+        removed, freed = removed + 1, freed + size
+    return ShmCleanup(removed, freed)
 
 
 def apply_to_current_process(domain_id: int | None = None) -> None:
