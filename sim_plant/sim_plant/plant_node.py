@@ -47,6 +47,7 @@ from rcrid_nodes.rawio import (
     wait_until,
 )
 from rcrid_nodes.rig_messages import SampleCodecs
+from rcrid_nodes.ros_env import remove_stale_shm_segments
 from sim_plant.model import WAFER_STAGE, NoiseConfig, PlantSimulator, Stage
 
 PARAMETERS = (
@@ -147,6 +148,10 @@ class PlantNode(Node):
         self._pipeline = bool(p["pipeline"])
         self._start_timeout = p["start_timeout"]
         self._wakeup_latency_us = p["wakeup_latency_us"]
+        stale = remove_stale_shm_segments()  # as the runner does; here for ros2 launch / run
+        if stale.segments:
+            self.get_logger().info(f"removed {stale.segments} shared-memory segment(s) of DDS "
+                                   f"processes that died ({stale.bytes_freed / 2**20:.0f} MiB)")
         self._y_pub = self.create_publisher(JointState, TOPIC_Y, EXPERIMENT_QOS)
         self._clock_pub = self.create_publisher(Clock, TOPIC_CLOCK, EXPERIMENT_QOS)
         self._loop = RawLoop(self)
