@@ -22,25 +22,18 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def _record(stage, plan, C, seed: int = 3):
-    from rcrid_nodes.bag import ExperimentRecord
-    from rcrid_nodes.plan import plan_signal
-    from sim_plant.model import NoiseConfig, simulate_closed_loop
+    from sim_plant.model import NoiseConfig, simulated_record
 
-    n = plan.n_axes
-    r = plan_signal(plan)
     noise = stage.noise if getattr(stage, "noise", None) is not None else None
     cfg = (NoiseConfig(noise.measurement_std, noise.disturbance_std, seed) if noise
            else NoiseConfig(seed=seed))
-    sim = simulate_closed_loop(C, r, plan.conditions, cfg, stage=stage)
-    return ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
-                            u=sim["u"], r1=r[:, n:], r2=r[:, :n], source=plan.name)
+    return simulated_record(plan, cfg, C, source=plan.name, stage=stage)
 
 
 def _cases(tmp: Path) -> list[tuple[str, Path, Path, int]]:

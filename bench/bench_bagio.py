@@ -108,19 +108,11 @@ def _best(fn, repeats: int = REPEATS) -> float:
 
 def _default_record():
     """The default plan's record from the offline closed loop (the data tests write)."""
-    import numpy as np
-
-    from rcrid_nodes.bag import ExperimentRecord
     from rcrid_nodes.experiment import config_path
-    from rcrid_nodes.plan import load_plan, plan_signal
-    from sim_plant.model import NoiseConfig, simulate_closed_loop
+    from rcrid_nodes.plan import load_plan
+    from sim_plant.model import simulated_record
 
-    plan = load_plan(config_path("default_plan.yaml"))
-    controller = cexp()
-    r = plan_signal(plan)
-    sim = simulate_closed_loop(controller, r, plan.conditions, NoiseConfig())
-    return ExperimentRecord(plan=plan, controller=controller, k=np.arange(r.shape[0]), y=sim["y"],
-                            u=sim["u"], r1=r[:, 2:], r2=r[:, :2], source="bench")
+    return simulated_record(load_plan(config_path("default_plan.yaml")), source="bench")
 
 
 def write_record_rows() -> None:

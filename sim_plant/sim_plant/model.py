@@ -1360,8 +1360,9 @@ def simulated_record(plan: Any, noise: NoiseConfig | None = None,
     from rcrid_nodes.record import ExperimentRecord
 
     C = cexp() if controller is None else controller
-    r = plan_signal(plan)
+    r = plan_signal(plan)  # [r2, r1], n columns each
+    n = plan.n_axes
     sim = simulate_closed_loop(C, r, plan.conditions, NoiseConfig() if noise is None else noise,
                                stage=WAFER_STAGE if stage is None else stage, method=method)
     return ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
-                            u=sim["u"], r1=r[:, 2:], r2=r[:, :2], source=source)
+                            u=sim["u"], r1=r[:, n:], r2=r[:, :n], source=source)
