@@ -121,13 +121,15 @@ def test_parser_sees_a_wildcard_socket() -> None:
 
 @pytest.fixture(scope="module")
 def observed_run(tmp_path_factory: pytest.TempPathFactory):
-    """One rig run (~16000 samples), observed from outside while it runs: the sockets
-    (ss, /proc/net/igmp) and the parameter services of every node (a client process)."""
+    """One rig run (~61000 samples: 24 s of sim time, 7-10 s at the rig's 2.5-3.5 times
+    real time), observed from outside while it runs: the sockets (ss, /proc/net/igmp) and
+    the parameter services of every node (a client process, which needs a few seconds to
+    start, discover the nodes and ask all four)."""
     from conftest import _claim_domain, _release_domain
 
     tmp_path = tmp_path_factory.mktemp("observed")
     plan = yaml.safe_load(config_path("short_plan.yaml").read_text())
-    plan["experiments"][0]["periods"] = 29  # ~16000 samples: time to look while it runs
+    plan["experiments"][0]["periods"] = 119  # time to look while it runs
     plan_path = tmp_path / "plan.yaml"
     plan_path.write_text(yaml.safe_dump(plan))
     groups_before = igmp_groups()

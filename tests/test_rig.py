@@ -143,14 +143,15 @@ FAULT_AT_RECORDER_KILLED = 4000
 
 
 def _long_plan(tmp_path: Path) -> Path:
-    """A plan long enough (32000 samples) that a fault is injected mid-run.
+    """A plan long enough (82000 samples, 33 s of sim time: 9-13 s at the rig's 2.5-3.5 x
+    real time) that a fault is injected mid-run, however late the first progress report.
 
     The first experiment (1000 samples: no transient period) ends before the fault; the
-    second is long.
+    second is long. The tests end the run with the fault, so its length costs nothing.
     """
     d = yaml.safe_load(SHORT_PLAN.read_text())
     d["experiments"][0]["transient_periods"] = 0
-    d["experiments"][1]["periods"] = 49
+    d["experiments"][1]["periods"] = 149
     path = tmp_path / "long_plan.yaml"
     path.write_text(yaml.safe_dump(d))
     return path

@@ -113,9 +113,11 @@ ex.spin()
 """
 
 
-def _longer_short_plan(tmp_path: Path, periods: int = 10) -> Path:
+def _longer_short_plan(tmp_path: Path, periods: int = 30) -> Path:
+    # time to inject mid-run: 30 periods, ~16500 samples, 2-3 s at the rig's 2.5-3.5 x
+    # real time (a run ends at once when the fault is seen, so length costs nothing then)
     plan = yaml.safe_load(config_path("short_plan.yaml").read_text())
-    plan["experiments"][0]["periods"] = periods  # time to inject mid-run
+    plan["experiments"][0]["periods"] = periods
     path = tmp_path / "plan.yaml"
     path.write_text(yaml.safe_dump(plan))
     return path
@@ -190,7 +192,7 @@ def _proc_state(pid: int) -> str:
 def test_ctrl_z_numeric_bag_name_and_leftover_rig_nodes(tmp_path: Path, ros_domain: int,
                                                         ros_env: dict[str, str]) -> None:
     old_rig = _start(OLD_RIG, [], ros_env)  # another run's rig nodes in this domain
-    plan = _longer_short_plan(tmp_path, 6)
+    plan = _longer_short_plan(tmp_path, 40)  # still running 1 s after its first progress line
     go = tmp_path / "go"
     same = _start(STRAY, [str(go), "same", str(plan)], ros_env)
     bags = tmp_path / "bags"
