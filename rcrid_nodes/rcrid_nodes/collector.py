@@ -25,14 +25,10 @@ from rcrid_nodes.cdr import decode_string
 from rcrid_nodes.errors import CdrError, NonFiniteSampleError, RcridError, SampleIndexError
 from rcrid_nodes.plan import Plan
 from rcrid_nodes.rig_messages import SampleCodecs
-from rcrid_nodes.topics import BLOCKS, SAMPLES, by_role
+from rcrid_nodes.topics import BLOCK_TOPICS, SAMPLES, by_role
 
 #: Sample topics -> ExperimentRecord field (:data:`rcrid_nodes.topics.SAMPLES`).
 SAMPLE_FIELDS: dict[str, str] = {t.name: t.role for t in SAMPLES}
-#: Block topics -> the sample topics of their ``positions`` and ``effort``
-#: (:attr:`rcrid_nodes.topics.Topic.carries`).
-BLOCK_TOPICS: dict[str, tuple[str, str]] = {
-    t.name: tuple(by_role(r).name for r in t.carries) for t in BLOCKS}  # type: ignore[misc]
 PLAN_TOPIC = by_role("plan").name
 CONTROLLER_TOPIC = by_role("controller").name
 

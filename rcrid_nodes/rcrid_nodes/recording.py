@@ -36,7 +36,7 @@ from rcrid_nodes.errors import (
     WrongMessageTypeError,
 )
 from rcrid_nodes.topics import (
-    BLOCKS,
+    BLOCK_TOPICS,
     JOINT_STATE,
     JOINT_TRAJECTORY,
     SAMPLE_BAG,
@@ -52,10 +52,6 @@ SAMPLE_TOPICS: dict[str, tuple[str, str]] = {t.name: (str(t.legacy_type), t.role
 #: Every topic of a per-sample bag, with its type in a bag written before JointState
 #: (design.md, "Topics"); the JointState bag's are :data:`rcrid_nodes.topics.SAMPLE_BAG`.
 EXPERIMENT_TOPICS: dict[str, str] = {t.name: t.legacy_type or t.msgtype for t in SAMPLE_BAG}
-#: Block topics of a block bag (the rig's since issue 12) -> the sample topics of their
-#: ``positions`` and ``effort`` (:attr:`rcrid_nodes.topics.Topic.carries`).
-BLOCK_TOPICS: dict[str, tuple[str, str]] = {
-    t.name: tuple(by_role(r).name for r in t.carries) for t in BLOCKS}  # type: ignore[misc]
 PLAN_TOPIC = by_role("plan").name
 #: Types of the sample topics in bags written before JointState.
 LEGACY_TYPES = frozenset(str(t.legacy_type) for t in SAMPLES)

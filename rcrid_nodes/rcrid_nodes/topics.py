@@ -46,6 +46,7 @@ __all__ = [
     "DIAGNOSTIC_ARRAY",
     "BLOCKS",
     "BLOCK_DURATION",
+    "BLOCK_TOPICS",
     "JOINT_STATE",
     "JOINT_TRAJECTORY",
     "POINT_STAMPED",
@@ -229,3 +230,8 @@ def by_name(name: str) -> Topic:
 
 #: The four sample topics, in the order of :data:`SAMPLE_ROLES` (y, u, r1, r2).
 SAMPLES: tuple[Topic, ...] = tuple(_BY_ROLE[r] for r in SAMPLE_ROLES)
+
+#: Block topic -> the sample topics of its ``positions`` and ``effort``
+#: (:attr:`Topic.carries`): ``/stage/block`` y, u; ``/excitation/block`` r2, r1.
+BLOCK_TOPICS: dict[str, tuple[str, str]] = {
+    t.name: tuple(_BY_ROLE[r].name for r in t.carries) for t in BLOCKS}  # type: ignore[misc]
