@@ -18,7 +18,7 @@ from __future__ import annotations
 import copy
 import operator
 import os
-from collections.abc import Collection
+from collections.abc import Collection, Iterator
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -597,18 +597,33 @@ def write_block_record(
             raise BagInputError(f"{where}: skip entry {entry!r}: not a (block topic, k) pair of "
                                 f"{list(BLOCK_TOPICS)}")
         dropped[entry[0]].add(int(entry[1]) // b)
-    # the excitation's block comes before the controller's (it runs ahead of the loop)
-    order = sorted(BLOCK_TOPICS, key=lambda t: t != "/excitation/block")
     with BagWriter(where, {t.name: t.msgtype for t in RECORDED}, **writer_options) as w:
         w.write(PLAN_TOPIC, 0, encode_string(plan.to_json()))
         w.write(CONTROLLER_TOPIC, 0, encode_string(controller_to_json(record.controller)))
-        for j, k0 in enumerate(range(0, n, b)):
-            for topic in order:
-                if j in dropped[topic]:
-                    continue
-                first, second = (signals[t][k0:k0 + b] for t in BLOCK_TOPICS[topic])
-                w.write(topic, k0 * ts, codec.encode(k0, first, second))
+        for k0, topic, data in record_blocks(signals, n, codec, b):
+            if k0 // b not in dropped[topic]:
+                w.write(topic, k0 * ts, data)
     return where
+
+
+#: The block topics in the order the rig sends a block: the excitation's (it runs ahead
+#: of the loop), then the controller's.
+BLOCK_ORDER: tuple[str, ...] = tuple(sorted(BLOCK_TOPICS, key=lambda t: t != "/excitation/block"))
+
+
+def record_blocks(signals: dict[str, np.ndarray], n: int, codec: Any, b: int
+                  ) -> Iterator[tuple[int, str, bytes]]:
+    """``(k0, block topic, CDR bytes)`` of samples ``0 .. n-1`` in blocks of ``b``, as sent.
+
+    ``signals``: sample topic -> its ``(n, axes)`` values (:data:`SAMPLE_TOPICS`);
+    ``codec``: the :class:`rcrid_nodes.cdr.BlockCodec` of the plan's axes and ``Ts``.
+    Per block, the topics of :data:`BLOCK_ORDER`; the last block may be shorter. What
+    :func:`write_record` (``blocks=True``) writes and the player replays a per-sample bag as.
+    """
+    for k0 in range(0, n, b):
+        for topic in BLOCK_ORDER:
+            first, second = (signals[t][k0:k0 + b] for t in BLOCK_TOPICS[topic])
+            yield k0, topic, codec.encode(k0, first, second)
 
 
 def _sample_layouts(

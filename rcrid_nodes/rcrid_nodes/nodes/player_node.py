@@ -43,6 +43,7 @@ from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
 from rcrid_nodes.bag import bag_info, iter_raw_messages, read_bag
+from rcrid_nodes.bag_writer import BLOCK_ORDER, record_blocks
 from rcrid_nodes.cdr import BlockCodec, encode_clock, sample_time_ns
 from rcrid_nodes.errors import BagError
 from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_CLOCK, TOPIC_QOS, message_class
@@ -157,16 +158,13 @@ class PlayerNode(Node):
         rec = self.record
         ts = sample_time_ns(rec.sample_time)
         codec, b = BlockCodec(tuple(rec.plan.axes), ts), block_samples(rec.sample_time)
-        signals = {"/stage/y": rec.y, "/stage/u": rec.u, "/excitation/r1": np.asarray(rec.r1),
-                   "/excitation/r2": np.asarray(rec.r2)}
+        signals = {t: np.asarray(getattr(rec, field)) for t, (_, field) in SAMPLE_TOPICS.items()}
         clock = not self.synth_clock
         n = rec.n_samples
-        for k0 in range(0, n, b):
-            if clock:
+        for k0, topic, data in record_blocks(signals, n, codec, b):
+            if clock and topic == BLOCK_ORDER[0]:
                 yield TOPIC_CLOCK, k0 * ts, encode_clock(k0, ts)
-            for topic in ("/excitation/block", "/stage/block"):
-                first, second = (signals[t][k0:k0 + b] for t in BLOCK_TOPICS[topic])
-                yield topic, k0 * ts, codec.encode(k0, first, second)
+            yield topic, k0 * ts, data
         if clock:
             yield TOPIC_CLOCK, n * ts, encode_clock(n, ts)
 
