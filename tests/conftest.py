@@ -116,6 +116,6 @@ def simulated_record(plan, noise=None, controller=None, source: str = "simulated
 
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     """Remove the shared-memory segments of the DDS processes the tests killed (SIGKILL
-    leaves a participant's 4 MiB segment in /dev/shm; the runner also does this before
-    every run)."""
+    leaves a participant's 4 MiB segment in /dev/shm; the plant node also does this when
+    it starts)."""
     remove_stale_shm_segments(min_age_s=5.0)

@@ -271,9 +271,9 @@ def test_stale_shared_memory_segments_are_removed(tmp_path: Path) -> None:
                     "fastrtps_port7411", "other_el"], left
 
 
-def test_a_killed_participant_leaves_a_segment_the_runner_removes(ros_env: dict[str, str]) -> None:
+def test_a_killed_participant_leaves_a_segment_the_cleanup_removes(ros_env: dict[str, str]) -> None:
     """SIGKILL leaves a Fast DDS participant's 4 MiB segment in /dev/shm; the cleanup the
-    runner does before every run removes it (and never a live participant's)."""
+    plant node does when it starts removes it (and never a live participant's)."""
     import signal
     import time
 

@@ -47,7 +47,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from rcrid_nodes.errors import ParameterError
-from rcrid_nodes.ros_env import remove_stale_shm_segments, ros_environment
+from rcrid_nodes.ros_env import ros_environment
 from rcrid_nodes.runner_link import (  # noqa: F401 - NODE_MODULES, RUN_ID_ENV re-exported
     DONE_MARK,
     NODE_MODULES,
@@ -459,10 +459,6 @@ def run_experiment(
         if log is not None:
             print(f"rcrid experiment: {text}", file=log, flush=True)
 
-    stale = remove_stale_shm_segments()  # left by nodes killed in earlier runs
-    if stale.segments:
-        say(f"removed {stale.segments} shared-memory segment(s) of DDS processes that died "
-            f"({stale.bytes_freed / 2**20:.0f} MiB in /dev/shm)")
     ctrl_params = node_params.get("controller_node", {}).get("ros__parameters", {})
     if plant_path is not None and "controller_file" not in files \
             and not ctrl_params.get("controller_file"):

@@ -94,7 +94,8 @@ def remove_stale_shm_segments(shm_dir: Path = SHM_DIR, min_age_s: float = 60.0) 
     not locked: the owner holds an exclusive ``flock`` on it while it lives (the rule
     eProsima's ``fastdds shm clean`` applies). Files younger than ``min_age_s`` are left
     alone (a participant that is being created may not hold its lock yet). Ports (small,
-    reused by number) are left to Fast DDS. The runner calls this before every run.
+    reused by number) are left to Fast DDS. The plant node calls this when it starts (one
+    per rig, however the rig is started: ``rcrid experiment``, ``ros2 launch``, ``ros2 run``).
 
     Parameters
     ----------

@@ -148,7 +148,7 @@ class PlantNode(Node):
         self._pipeline = bool(p["pipeline"])
         self._start_timeout = p["start_timeout"]
         self._wakeup_latency_us = p["wakeup_latency_us"]
-        stale = remove_stale_shm_segments()  # as the runner does; here for ros2 launch / run
+        stale = remove_stale_shm_segments()  # every rig has one plant: however it is started
         if stale.segments:
             self.get_logger().info(f"removed {stale.segments} shared-memory segment(s) of DDS "
                                    f"processes that died ({stale.bytes_freed / 2**20:.0f} MiB)")
