@@ -85,7 +85,12 @@ def _block_diagonal(axis: control.StateSpace, n_axes: int) -> control.StateSpace
     return control.ss(*(blocks(m) for m in (axis.A, axis.B, axis.C, axis.D)), axis.dt)
 
 
-def check_stabilizes_nominal(sys: control.StateSpace, mass: float = 20.0) -> None:
+#: Moving mass per axis of the nominal rigid-body model Cexp is designed on and every
+#: controller is checked against [kg] (the controller node's ``nominal_mass`` default).
+NOMINAL_MASS = 20.0
+
+
+def check_stabilizes_nominal(sys: control.StateSpace, mass: float = NOMINAL_MASS) -> None:
     """Raise :class:`ControllerError` if ``sys`` does not stabilise the nominal rigid-body stage.
 
     The nominal model is the engineering one Cexp is designed on: per axis the ZOH of
@@ -103,7 +108,7 @@ def check_stabilizes_nominal(sys: control.StateSpace, mass: float = 20.0) -> Non
             f"with ZOH and one sample delay): closed-loop spectral radius {radius:.6g} >= 1")
 
 
-def cexp(mass: float = 20.0, bandwidth_hz: float = 40.0, *, n_axes: int = 2,
+def cexp(mass: float = NOMINAL_MASS, bandwidth_hz: float = 40.0, *, n_axes: int = 2,
          sample_time: float = DEFAULT_SAMPLE_TIME) -> control.StateSpace:
     """Experimental controller Cexp: decentralized PID + lead + low-pass, discrete.
 

@@ -462,9 +462,11 @@ def run_experiment(
     ctrl_params = node_params.get("controller_node", {}).get("ros__parameters", {})
     if plant_path is not None and "controller_file" not in files \
             and not ctrl_params.get("controller_file"):
+        from rcrid_nodes.controller import NOMINAL_MASS  # python-control: only here
+
         say(f"warning: a plant file but no controller: the controller node runs Cexp "
             f"designed for a rigid body of nominal_mass = "
-            f"{ctrl_params.get('nominal_mass', 20.0)} kg per axis, not for {plant_path.name}; "
+            f"{ctrl_params.get('nominal_mass', NOMINAL_MASS)} kg per axis, not for {plant_path.name}; "
             "give --controller FILE designed for this plant (docs/your_own_stage.md)")
 
     def start(name: str) -> NodeProcess:

@@ -26,6 +26,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from rcrid_nodes.cdr import encode_string
 from rcrid_nodes.controller import (
+    NOMINAL_MASS,
     DiscreteController,
     cexp,
     check_stabilizes_nominal,
@@ -63,7 +64,7 @@ from rcrid_nodes.rig_messages import SampleCodecs
 PARAMETERS = (
     ParamSpec("controller_file", "", "discrete state-space controller (.json/.yaml/.npz); "
               "empty: Cexp from controller.cexp()"),
-    ParamSpec("nominal_mass", 20.0, "moving mass per axis of the nominal rigid-body model "
+    ParamSpec("nominal_mass", NOMINAL_MASS, "moving mass per axis of the nominal rigid-body model "
               "(ZOH of 1/(m s^2), one sample delay) the controller must stabilise, and Cexp "
               "is designed on [kg]; 0: no check", 0.0, 1e6),
     ParamSpec("min_subscribers", 2, "matched /stage/block subscriptions (recorder, excitation) "
@@ -146,7 +147,7 @@ class ControllerNode(Node):
                                   f"{self._path!r} does not fit the plan {plan.name!r} "
                                   f"(axes {list(plan.axes)}): {exc}") from exc
         else:
-            sys_c = cexp(self._mass or 20.0, n_axes=plan.n_axes, sample_time=plan.sample_time)
+            sys_c = cexp(self._mass or NOMINAL_MASS, n_axes=plan.n_axes, sample_time=plan.sample_time)
         self._controller = DiscreteController(sys_c)
         self._codecs, self._total = SampleCodecs(plan), plan.total_samples
         b, n = self._codecs.block_samples, plan.n_axes
