@@ -1199,7 +1199,6 @@ def _closed_loop(plant: control.StateSpace, controller: control.StateSpace) -> c
     )
 
 
-
 def _block_forced_response(sys: control.StateSpace, w: np.ndarray, x0: np.ndarray,
                            block: int = 64) -> tuple[np.ndarray, np.ndarray]:
     """Outputs of ``x[k+1] = A x[k] + B w[k]``, ``y[k] = C x[k] + D w[k]`` and the final state.
@@ -1239,6 +1238,7 @@ def _block_forced_response(sys: control.StateSpace, w: np.ndarray, x0: np.ndarra
     for k in range((nb - 1) * L, N):  # the state after the last sample
         x = A @ x + B @ w[k]
     return Y, x
+
 
 def simulate_closed_loop(
     controller: control.StateSpace,
@@ -1347,7 +1347,8 @@ def simulated_record(plan: Any, noise: NoiseConfig | None = None,
     noise : NoiseConfig, optional
         Noise levels and seed (default :class:`NoiseConfig()`).
     controller : control.StateSpace, optional
-        The controller closing the loop (default :func:`rcrid_nodes.controller.cexp`).
+        The controller closing the loop (default :func:`rcrid_nodes.controller.cexp` for the
+        plan's axes and sample time).
     source : str
         ``ExperimentRecord.source``.
     stage : Stage, optional
@@ -1359,9 +1360,9 @@ def simulated_record(plan: Any, noise: NoiseConfig | None = None,
     from rcrid_nodes.plan import plan_signal
     from rcrid_nodes.record import ExperimentRecord
 
-    C = cexp() if controller is None else controller
-    r = plan_signal(plan)  # [r2, r1], n columns each
     n = plan.n_axes
+    C = cexp(n_axes=n, sample_time=plan.sample_time) if controller is None else controller
+    r = plan_signal(plan)  # [r2, r1], n columns each
     sim = simulate_closed_loop(C, r, plan.conditions, NoiseConfig() if noise is None else noise,
                                stage=WAFER_STAGE if stage is None else stage, method=method)
     return ExperimentRecord(plan=plan, controller=C, k=np.arange(r.shape[0]), y=sim["y"],
