@@ -13,9 +13,9 @@ and decodes each topic with one structured-dtype numpy pass.
 Bag -> results (issue 12, item 6: below 3 s for the default plan): what ``rcrid analyze BAG
 -o OUT --no-plots`` does, each run in a fresh interpreter. What it includes (the definition
 of the row): from the first rcrid import to ``results.json`` and ``results.npz`` on disk,
-i.e. ``imports`` (``rcrid_nodes.bag``, ``rcrid_nodes.pipeline`` and what they pull in;
-python-control, and with it scipy.signal and matplotlib.pyplot, is imported lazily by the
-first step that needs it and so counts in that step) + ``read`` (``read_bag(...,
+i.e. ``imports`` (``rcrid_nodes.bag``, ``rcrid_nodes.pipeline`` and what they pull in, and
+python-control with scipy.signal and matplotlib.pyplot, which the first step needing it
+would import; that part is shown on its own as ``control``) + ``read`` (``read_bag(...,
 planned_reference=True)``) + ``identify`` (the pipeline, stage breakdown from
 ``summary["timings"]``) + ``save`` (``Results.save(plots=False)``: results.json,
 results.npz, summary.txt). Not included: the bare interpreter start-up (``process`` shows
@@ -23,7 +23,10 @@ the whole interpreter's wall time beside it) and the plots, a separate stage tim
 own (``plots``: ``Results.save(plots=True)`` minus the same save without them).
 It is run on the default plan's bag written per sample (which every version reads) and,
 for the current code, on the same record in the rig's block format (the bag the recorder
-writes; the target is checked on that row, ``now, block bag``).
+writes; the target is checked on that row, ``now, block bag``). Every current-code row runs
+the pipeline as ``rcrid analyze`` does, its independent stages side by side in forked
+workers (``parallel="processes"``); ``now, block, threads`` runs them in threads, as the
+identification node does (``cpu`` counts the workers' CPU time too).
 The same is run on the code of each of :data:`BASE_REVS` (extracted with ``git archive``)
 in the same run, interleaved, best of :data:`REPEATS` each; every baseline's results are
 checked equal to the current ones (every summary number and array to 1e-12).
@@ -52,6 +55,9 @@ REPEATS = 2
 TARGET_S = 3.0
 #: Row of the current code on the default plan's bag in the rig's block format.
 BLOCK_ROW = "now, block bag"
+#: The same with the stages side by side in threads (the identification node's way) instead
+#: of forked workers (``rcrid analyze``'s, every other row).
+THREADS_ROW = "now, block, threads"
 
 #: ``summary["timings"]`` key of the wall time of the stages run side by side
 #: (``rcrid_nodes.pipeline.PARALLEL_STAGES``; absent before), and those stages.
@@ -64,21 +70,26 @@ SAMPLE_FIELDS = {"/stage/y": ("y", "position"), "/stage/u": ("u", "effort"),
 
 #: Runs in a fresh interpreter on one checkout: argv = bag, output folder.
 _DRIVER = r"""
-import json, sys, time
+import inspect, json, os, resource, sys, time
 t0, c0 = time.perf_counter(), time.process_time()
 from rcrid_nodes.bag import read_bag
 from rcrid_nodes.pipeline import identify
+tc = time.perf_counter()
+import control  # what the first step needing it would import: shown on its own
 t1 = time.perf_counter()
 record = read_bag(sys.argv[1], planned_reference=True)
 t2 = time.perf_counter()
-results = identify([record])
+kw = {"parallel": sys.argv[3]} if "parallel" in inspect.signature(identify).parameters else {}
+results = identify([record], **kw)
 t3 = time.perf_counter()
 results.save(sys.argv[2] + "/noplots", plots=False)
 t4, c4 = time.perf_counter(), time.process_time()
 results.save(sys.argv[2] + "/plots", plots=True)
 t5 = time.perf_counter()
-print(json.dumps({"imports": t1 - t0, "read": t2 - t1, "identify": t3 - t2, "save": t4 - t3,
-                  "plots": (t5 - t4) - (t4 - t3), "cpu": c4 - c0,
+print(json.dumps({"imports": t1 - t0, "control": t1 - tc, "read": t2 - t1, "identify": t3 - t2,
+                  "save": t4 - t3,
+                  "plots": (t5 - t4) - (t4 - t3),
+                  "cpu": c4 - c0 + sum(resource.getrusage(resource.RUSAGE_CHILDREN)[:2]),
                   "timings": results.summary["timings"]}))
 """
 
@@ -158,12 +169,16 @@ def _base_checkout(rev: str, dest: Path) -> Path | None:
     return dest
 
 
-def _run_driver(code: Path, bag: Path, out: Path) -> dict:
-    """One bag -> results run in a fresh interpreter on the checkout ``code``."""
+def _run_driver(code: Path, bag: Path, out: Path, parallel: str = "processes") -> dict:
+    """One bag -> results run in a fresh interpreter on the checkout ``code``.
+
+    ``parallel``: the pipeline's ``parallel`` (``rcrid analyze`` uses ``"processes"``, the
+    identification node ``"threads"``); code without the option runs as it did.
+    """
     env = dict(os.environ, PYTHONPATH=f"{code / 'rcrid_nodes'}{os.pathsep}{code / 'sim_plant'}",
                MPLBACKEND="Agg")
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-c", _DRIVER, str(bag), str(out)], env=env,
+    done = subprocess.run([sys.executable, "-c", _DRIVER, str(bag), str(out), parallel], env=env,
                           check=True, capture_output=True, text=True)
     d = json.loads(done.stdout.strip().splitlines()[-1])
     d["process"] = time.perf_counter() - t0
@@ -210,20 +225,25 @@ def results_rows(bag: Path, block_bag: Path | None = None) -> None:
         runs: dict[str, list[dict]] = {k: [] for k in versions}
         if block_bag is not None:
             runs[BLOCK_ROW] = []
+            runs[THREADS_ROW] = []
         for i in range(REPEATS):  # interleaved, so drifting load hits all
             for name, code in versions.items():
                 runs[name].append(_run_driver(code, bag, tmp / f"{tags[name]}-{i}"))
             if block_bag is not None:
                 runs[BLOCK_ROW].append(_run_driver(ROOT, block_bag, tmp / f"blocks-{i}"))
+                runs[THREADS_ROW].append(_run_driver(ROOT, block_bag, tmp / f"threads-{i}",
+                                                     "threads"))
         best = {k: min(v, key=lambda d: d["bag_to_results"]) for k, v in runs.items()}
         same = {name: _same_results(tmp / f"{tags[name]}-0" / "noplots", tmp / "v0-0" / "noplots")
                 for name in versions if name != "now"}
         if block_bag is not None:
             same[BLOCK_ROW] = _same_results(tmp / "blocks-0" / "noplots", tmp / "v0-0" / "noplots")
+            same[THREADS_ROW] = _same_results(tmp / "threads-0" / "noplots",
+                                              tmp / "blocks-0" / "noplots")
     stages = list(best["now"]["timings"])
     for d in best.values():
         stages += [s for s in d["timings"] if s not in stages]
-    cols = ["imports", "read", *stages, "other", "save", "bag_to_results", "cpu", "plots",
+    cols = ["imports", "control", "read", *stages, "other", "save", "bag_to_results", "cpu", "plots",
             "process"]
     names = {PARALLEL_KEY: "perf||bnd"}
     print()
@@ -242,7 +262,8 @@ def results_rows(bag: Path, block_bag: Path | None = None) -> None:
         wall = row.get(PARALLEL_KEY)
         counted = (sum(v for k, v in row.items() if k not in PARALLEL_PARTS + (PARALLEL_KEY,))
                    + wall if wall is not None else sum(row.values()))
-        row.update(imports=d["imports"], read=d["read"], save=d["save"], plots=d["plots"],
+        row.update(imports=d["imports"], read=d["read"], control=d.get("control", np.nan),
+                   save=d["save"], plots=d["plots"],
                    cpu=d["cpu"],
                    bag_to_results=d["bag_to_results"], process=d["process"],
                    other=d["identify"] - counted)
@@ -257,6 +278,10 @@ def results_rows(bag: Path, block_bag: Path | None = None) -> None:
         before = best[name]["bag_to_results"]
         if name == BLOCK_ROW:
             print(f"  {name}: results against the per-sample bag's: {note}")
+            continue
+        if name == THREADS_ROW:
+            print(f"  {name}: {before:.2f} s, forked workers {now / before:.2f}x of it; "
+                  f"results against the forked workers': {note}")
             continue
         print(f"  {name}: {before:.2f} s, ratio {before / per_sample:.2f}x to now on the same "
               f"per-sample bag; results: {note}")

@@ -15,8 +15,10 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from conftest import simulated_record
 
+from rcrid_nodes import pipeline
 from rcrid_nodes.experiment import config_path
 from rcrid_nodes.pipeline import PipelineConfig, identify
 from rcrid_nodes.plan import load_plan
@@ -30,11 +32,16 @@ def _close(a: float, b: float) -> bool:
     return abs(a - b) <= RTOL * max(1.0, abs(a), abs(b))
 
 
-def test_default_stage_numbers_are_unchanged():
+@pytest.mark.parametrize("parallel", ["threads", "processes"])
+def test_default_stage_numbers_are_unchanged(parallel):
+    """Threads (the node) and forked workers (``rcrid analyze``) both give the reference."""
     ref = json.loads(REFERENCE.read_text())
     record = simulated_record(load_plan(config_path("default_plan.yaml")), NoiseConfig(seed=7),
                               source="golden")
-    res = identify([record], PipelineConfig.from_yaml(config_path("pipeline.yaml")))
+    pipeline._NOMINAL_CACHE.clear()  # the fit runs in this mode too, not from a cache
+    res = identify([record], PipelineConfig.from_yaml(config_path("pipeline.yaml")),
+                   parallel=parallel)
+    assert "fit (same data as before)" not in res.summary["timings"]
     arrays = dict(res.arrays, y=record.y, u=record.u)
     bad = []
     for key, value in ref["summary"].items():

@@ -536,6 +536,27 @@ def test_plant_inside_the_set_is_inside_the_envelopes(realistic_set):
         res.interval_of(np.array([2000.0]))
 
 
+@pytest.mark.parametrize("mode", ["processes", "threads"])
+def test_halves_side_by_side_equal_one_pass(realistic_set, mode):
+    """The start grid cut in two halves refined side by side: the one-pass result, bit for bit."""
+    factors, gamma, res, *_ = realistic_set
+    two = model_set_bounds(*factors, gamma, np.geomspace(0.5, 1249.0, 400), rtol=1e-2,
+                           max_points=40000, parallel=mode)
+    assert two.n_start == res.n_start and two.n_added == res.n_added
+    assert two.rounds == res.rounds and two.n_unresolved == res.n_unresolved == 0
+    assert two.worst_excess == res.worst_excess and not two.capped
+    np.testing.assert_array_equal(two.f_hz, res.f_hz)
+    for name in ("beta_env", "alpha_env", "beta_sv_env", "alpha_sv_env", "wellposed_env",
+                 "excess"):
+        np.testing.assert_array_equal(getattr(two, name), getattr(res, name), err_msg=name)
+    for part in ("elementwise", "singular_values"):
+        a, b = getattr(two.points, part), getattr(res.points, part)
+        for name in ("alpha", "beta", "du_alpha", "du_beta", "alpha_gap", "beta_gap"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        assert a.attainment_ok == b.attainment_ok
+    np.testing.assert_array_equal(two.points.wellposed, res.points.wellposed)
+
+
 def test_model_set_bounds_input_errors():
     C, W = cexp(), default_weights()
     rcf = fz.weighted_normalized_rcf(C, W)

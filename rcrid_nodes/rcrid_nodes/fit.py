@@ -69,9 +69,11 @@ kept stable; optional line weights give the noise-weighted variant (``1 / sigma_
 
 from __future__ import annotations
 
+import copy
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 
 import control
 import numpy as np
@@ -1008,6 +1010,76 @@ def _same_model(err: np.ndarray, err0: np.ndarray, crit: float) -> bool:
     return bool(d <= SAME_MODEL_RTOL * crit)
 
 
+@dataclass(frozen=True)
+class _Step:
+    """One solve of a start: parameters, per-line weighted error norms, criterion."""
+
+    theta: np.ndarray
+    s: np.ndarray
+    crit: float
+    stable: bool
+
+
+@dataclass(frozen=True)
+class _FirstSolve:
+    step: _Step
+    err: np.ndarray
+    njev: int
+
+
+def _solve(prob: _CoprimeProblem, theta: np.ndarray, max_iter: int, st: Structure,
+           dt: float, C: control.StateSpace) -> tuple[_Step, np.ndarray]:
+    """Levenberg-Marquardt from ``theta`` with the line weights of ``prob``."""
+    theta, _ = levenberg_marquardt(prob.residual, prob.jacobian, theta, max_iter=max_iter,
+                                   normal_equations=prob.normal_equations)
+    err = prob.weighted_error(theta)
+    s = np.linalg.norm(err, ord=2, axis=(1, 2))
+    if not np.all(np.isfinite(s)):
+        return _Step(theta, s, float("nan"), False), err
+    stable = bool(max(abs(closed_loop_poles(_system(theta, st, dt), C))) < 1.0)
+    return _Step(theta, s, float(s.max()), stable), err
+
+
+def _first_solve(prob: _CoprimeProblem, theta: np.ndarray, max_iter: int, st: Structure,
+                 dt: float, C: control.StateSpace) -> _FirstSolve:
+    """The uniformly weighted solve of a start (on a copy of ``prob``: its own weights)."""
+    prob = copy.copy(prob)
+    prob.njev = 0
+    prob.sqrt_w = np.full(prob.z.size, 1.0 / np.sqrt(prob.z.size))
+    step, err = _solve(prob, theta, max_iter, st, dt, C)
+    return _FirstSolve(step, err, prob.njev)
+
+
+def _lawson_steps(prob: _CoprimeProblem, first: _Step, lawson_iterations: int,
+                  lawson_max_iter: int, st: Structure, dt: float, C: control.StateSpace
+                  ) -> tuple[list[_Step], int]:
+    """Lawson reweighting steps after a start's first solve; the steps and the Jacobians."""
+    prob = copy.copy(prob)
+    prob.njev = 0
+    nf = first.s.size
+    wl = np.full(nf, 1.0 / nf)
+    step, steps = first, []
+    for _ in range(lawson_iterations):
+        wl = wl * step.s
+        wl = np.maximum(wl / wl.sum(), 1e-12 / nf)
+        wl /= wl.sum()
+        prob.sqrt_w = np.sqrt(wl)
+        step, _ = _solve(prob, step.theta, lawson_max_iter, st, dt, C)
+        if not np.all(np.isfinite(step.s)):
+            break
+        steps.append(step)
+    return steps, prob.njev
+
+
+def _side_by_side_runner(parallel: str):
+    """``run(tasks) -> results``: side by side with forked workers, else a plain loop."""
+    from rcrid_nodes.side_by_side import resolved_mode, side_by_side
+
+    if resolved_mode(parallel) == "processes":
+        return lambda tasks: side_by_side(tasks, "processes")
+    return lambda tasks: [t() for t in tasks]
+
+
 def fit_control_relevant(
     data: CoprimeFactorFRF,
     lcf: CoinnerLCF,
@@ -1019,6 +1091,7 @@ def fit_control_relevant(
     lawson_iterations: int = 10,
     max_iter: int = 60,
     lawson_max_iter: int = 10,
+    parallel: str = "threads",
 ) -> FitResult:
     """Control-relevant nominal model of McMillan degree ``n`` by the coprime-factor fit (10).
 
@@ -1048,6 +1121,10 @@ def fit_control_relevant(
         Gauss-Newton steps of the first Levenberg-Marquardt solve of a start.
     lawson_max_iter : int
         Gauss-Newton steps of each warm-started solve after a reweighting.
+    parallel : {"threads", "processes"}
+        ``"processes"``: the starts' solves run side by side in forked workers
+        (:mod:`rcrid_nodes.side_by_side`); ``"threads"``: one after the other (threads
+        would only contend for the GIL). The same result.
 
     Returns
     -------
@@ -1099,34 +1176,34 @@ def fit_control_relevant(
     starts = _starts(P_data, f, st, cr_w, n_starts, dt=dt)
     if not starts:
         raise FitError("no subspace initialisation could be computed from the data")
+    # first (uniformly weighted) solve of every start, then the Lawson sequences of the
+    # starts that reached a model of their own; both side by side (rcrid_nodes.side_by_side)
+    # with forked workers, one after the other otherwise. The replay below takes the steps
+    # in the order of a single loop over starts and steps: the same result either way.
+    run = _side_by_side_runner(parallel)
+    firsts = run([partial(_first_solve, prob, theta, max_iter, st, dt, C)
+                  for _, theta in starts])
+    njev = sum(fs.njev for fs in firsts)
+    kept: list[int] = []
+    reached: list[np.ndarray] = []  # weighted errors after the first solve of each start
+    for i, fs in enumerate(firsts):
+        if not np.all(np.isfinite(fs.step.s)):
+            continue
+        if any(_same_model(fs.err, e0, fs.step.crit) for e0 in reached):
+            continue  # the weighted fit of an earlier start: same Lawson sequence
+        reached.append(fs.err)
+        kept.append(i)
+    sequences = run([partial(_lawson_steps, prob, firsts[i].step, lawson_iterations,
+                             lawson_max_iter, st, dt, C) for i in kept])
     best: tuple[float, np.ndarray, np.ndarray, str] | None = None
     unstable_seen = 0
-    reached: list[np.ndarray] = []  # weighted errors after the first solve of each start
-    for name, theta in starts:
-        prob.sqrt_w = np.full(f.size, 1.0 / np.sqrt(f.size))
-        wl = np.full(f.size, 1.0 / f.size)
-        for step in range(lawson_iterations + 1):
-            theta, _ = levenberg_marquardt(prob.residual, prob.jacobian, theta,
-                                           max_iter=max_iter if step == 0 else lawson_max_iter,
-                                           normal_equations=prob.normal_equations)
-            err = prob.weighted_error(theta)
-            s = np.linalg.norm(err, ord=2, axis=(1, 2))
-            if not np.all(np.isfinite(s)):
-                break
-            crit = float(s.max())
-            if step == 0:
-                if any(_same_model(err, e0, crit) for e0 in reached):
-                    break  # the weighted fit of an earlier start: same Lawson sequence
-                reached.append(err)
-            stable = max(abs(closed_loop_poles(_system(theta, st, dt), C))) < 1.0
-            if not stable:
+    for i, (steps, nj) in zip(kept, sequences, strict=True):
+        njev += nj
+        for step in [firsts[i].step, *steps]:
+            if not step.stable:
                 unstable_seen += 1
-            elif best is None or crit < best[0]:
-                best = (crit, theta.copy(), s, name)
-            wl = wl * s
-            wl = np.maximum(wl / wl.sum(), 1e-12 / f.size)
-            wl /= wl.sum()
-            prob.sqrt_w = np.sqrt(wl)
+            elif best is None or step.crit < best[0]:
+                best = (step.crit, step.theta.copy(), step.s, starts[i][0])
     if best is None:
         raise NotStabilizingError(
             f"the controller does not stabilize any fitted order-{n} model "
@@ -1139,7 +1216,7 @@ def fit_control_relevant(
     return FitResult(
         P_hat=P_hat, N_hat=N_hat, D_hat=D_hat, order=n, criterion=crit,
         criterion_per_line=s, performance=perf, performance_grid=n_grid, f=f,
-        iterations=prob.njev, lawson_iterations=lawson_iterations, starts=len(starts),
+        iterations=njev, lawson_iterations=lawson_iterations, starts=len(starts),
         best_start=name, wall_time=time.perf_counter() - t0, rigid_body_poles=st.r,
     )
 

@@ -1184,7 +1184,7 @@ def model_set_bounds(
     N_hat: control.StateSpace, D_hat: control.StateSpace, Nc: control.StateSpace,
     Dc: control.StateSpace, gamma: float, f_grid: np.ndarray, rtol: float = 1e-3,
     max_points: int = 100_000, max_rounds: int = 40, min_rel_width: float = 1e-9,
-    informative_margin: float = 0.1, iterations: int = 60,
+    informative_margin: float = 0.1, iterations: int = 60, parallel: str | None = None,
 ) -> ModelSetBounds:
     """Gain bounds of the dual-Youla set valid on the whole frequency axis (Section IV).
 
@@ -1214,6 +1214,13 @@ def model_set_bounds(
     iterations : int
         Golden-section reductions of each D-scale search (60 narrow the log-scale
         bracket to ``1e-11``; the bound is valid for any scale).
+    parallel : {"processes", "threads"} or None
+        ``None`` (default): one pass over the whole grid. Otherwise the start grid is cut
+        at its middle line and the two halves are refined side by side
+        (:func:`rcrid_nodes.side_by_side.side_by_side`), then joined. Refinement is local
+        to each interval, so the joined grid, bounds and envelopes are those of one pass,
+        except when a cap is reached: then each half has its share of ``max_points``
+        (in proportion to its start lines) and its own ``max_rounds``.
 
     Returns
     -------
@@ -1243,7 +1250,6 @@ def model_set_bounds(
     t0 = time.perf_counter()
     gamma = _check_gamma(gamma)
     systems = _FactorSystems(N_hat, D_hat, Nc, Dc)
-    p, m = systems.shape
     f = np.unique(np.asarray(f_grid, dtype=float))
     nyq = 0.5 / systems.dt
     if f.size < 2 or f[0] <= 0 or f[-1] >= nyq:
@@ -1251,6 +1257,52 @@ def model_set_bounds(
                             f"(0, {nyq:g}) Hz, got {f.size} in [{f.min():g}, {f.max():g}]")
     if not 0 < rtol:
         raise ModelSetError(f"model_set_bounds: rtol must be > 0, got {rtol}")
+    opts = (rtol, max_rounds, min_rel_width, informative_margin, iterations)
+    if parallel is None or f.size < 4:
+        return _refined_bounds(systems, gamma, f, max_points, *opts, t0)
+    from rcrid_nodes.side_by_side import side_by_side
+
+    k = f.size // 2  # the halves share the line f[k]
+    cap = [max(2, round(max_points * (k + 1) / (f.size + 1))), 0]
+    cap[1] = max(2, max_points + 1 - cap[0])
+    lo, hi = side_by_side([
+        lambda: _refined_bounds(systems, gamma, f[:k + 1], cap[0], *opts, t0),
+        lambda: _refined_bounds(systems, gamma, f[k:], cap[1], *opts, t0)], parallel)
+    return _joined(lo, hi, time.perf_counter() - t0)
+
+
+def _joined(lo: ModelSetBounds, hi: ModelSetBounds, wall_time: float) -> ModelSetBounds:
+    """The bounds of two adjacent grids that share their boundary line, as one grid."""
+    n_lo, n_hi = lo.f_hz.size, hi.f_hz.size
+    rest = np.arange(1, n_hi)
+
+    def lines(a, b):  # per-line arrays: the boundary line once
+        return _cat([a, _take(b, rest, n_hi)], [n_lo, n_hi - 1])
+
+    def intervals(a, b):
+        return np.concatenate([a, b], 0)
+
+    ex = intervals(lo.excess, hi.excess)
+    return ModelSetBounds(
+        gamma=lo.gamma, f_hz=lines(lo.f_hz, hi.f_hz), points=lines(lo.points, hi.points),
+        beta_env=intervals(lo.beta_env, hi.beta_env),
+        alpha_env=intervals(lo.alpha_env, hi.alpha_env),
+        beta_sv_env=intervals(lo.beta_sv_env, hi.beta_sv_env),
+        alpha_sv_env=intervals(lo.alpha_sv_env, hi.alpha_sv_env),
+        wellposed_env=intervals(lo.wellposed_env, hi.wellposed_env), excess=ex,
+        n_start=lo.n_start + hi.n_start - 1, n_added=lo.n_added + hi.n_added, rtol=lo.rtol,
+        worst_excess=max(lo.worst_excess, hi.worst_excess),
+        worst_excess_all=max(lo.worst_excess_all, hi.worst_excess_all),
+        n_unresolved=lo.n_unresolved + hi.n_unresolved, capped=lo.capped or hi.capped,
+        rounds=max(lo.rounds, hi.rounds), wall_time=float(wall_time),
+    )
+
+
+def _refined_bounds(systems: _FactorSystems, gamma: float, f: np.ndarray, max_points: int,
+                    rtol: float, max_rounds: int, min_rel_width: float,
+                    informative_margin: float, iterations: int, t0: float) -> ModelSetBounds:
+    """:func:`model_set_bounds` on the sorted grid ``f`` in one pass."""
+    p, m = systems.shape
 
     def evaluate(fs: np.ndarray):
         pds, zerr = systems.evaluate(fs)

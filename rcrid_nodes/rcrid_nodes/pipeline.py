@@ -23,7 +23,6 @@ import math
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -336,6 +335,7 @@ def identify_nominal(
     records: Sequence[Any],
     config: PipelineConfig | None = None,
     progress: Progress | None = None,
+    parallel: str = "threads",
 ) -> NominalModel:
     """Nominal model from the identification experiments (steps 1-3 of :func:`identify`).
 
@@ -351,6 +351,8 @@ def identify_nominal(
         Options; defaults to :class:`PipelineConfig()`.
     progress : callable, optional
         ``progress(stage, fraction)``.
+    parallel : {"threads", "processes"}
+        How the fit's starts run side by side (as in :func:`identify`).
 
     Returns
     -------
@@ -366,13 +368,17 @@ def identify_nominal(
         The identification FRF's median signal-to-noise ratio is below :data:`MIN_FRF_SNR`.
     """
     from rcrid_nodes.blas_threads import single_blas_thread
+    from rcrid_nodes.side_by_side import MODES
 
+    if parallel not in MODES:
+        raise PipelineError(f"identify_nominal: parallel must be one of {', '.join(MODES)}, "
+                            f"got {short_repr(parallel)}")
     with single_blas_thread():  # small matrices: BLAS threads only contend (issue 12)
-        return _identify_nominal(records, config, progress)
+        return _identify_nominal(records, config, progress, parallel)
 
 
 def _identify_nominal(records: Sequence[Any], config: PipelineConfig | None,
-                      progress: Progress | None) -> NominalModel:
+                      progress: Progress | None, parallel: str) -> NominalModel:
     """:func:`identify_nominal` (with one BLAS thread)."""
     from rcrid_nodes.factorizations import coinner_lcf, weighted_normalized_rcf
     from rcrid_nodes.fit import fit_control_relevant
@@ -436,7 +442,7 @@ def _identify_nominal(records: Sequence[Any], config: PipelineConfig | None,
     fit = fit_control_relevant(cf_id, lcf, weights, C, n=cfg.order,
                                rigid_body_poles=cfg.rigid_body_poles_for(n_axes),
                                n_starts=cfg.n_starts,
-                               lawson_iterations=cfg.lawson_iterations)
+                               lawson_iterations=cfg.lawson_iterations, parallel=parallel)
     timings["fit"] = time.perf_counter() - t0
     _NOMINAL_CACHE[key] = (weights, lcf, ncf, frf_id, cf_id, fit)
     while len(_NOMINAL_CACHE) > 4:
@@ -517,6 +523,7 @@ def identify(
     records: Sequence[Any],
     config: PipelineConfig | None = None,
     progress: Progress | None = None,
+    parallel: str = "threads",
 ) -> Any:
     """Nominal model, gamma, performance numbers and gain bounds from recorded experiments.
 
@@ -530,6 +537,11 @@ def identify(
         Options; defaults to :class:`PipelineConfig()`.
     progress : callable, optional
         ``progress(stage, fraction)`` called as the work proceeds.
+    parallel : {"threads", "processes"}
+        How the independent stages run side by side (:mod:`rcrid_nodes.side_by_side`):
+        ``"processes"`` (forked workers, about two times faster on two cores; only for a
+        process without other threads, e.g. the command line) or ``"threads"`` (safe
+        everywhere, e.g. beside the ROS 2 middleware). The results are the same.
 
     Returns
     -------
@@ -547,19 +559,24 @@ def identify(
         Any named error of the steps (FRF, fit, model set).
     """
     from rcrid_nodes.blas_threads import single_blas_thread
+    from rcrid_nodes.side_by_side import MODES
 
+    if parallel not in MODES:
+        raise PipelineError(f"identify: parallel must be one of {', '.join(MODES)}, "
+                            f"got {short_repr(parallel)}")
     with single_blas_thread():  # small matrices: BLAS threads only contend (issue 12)
-        return _identify(records, config, progress)
+        return _identify(records, config, progress, parallel)
 
 
 def _identify(records: Sequence[Any], config: PipelineConfig | None,
-              progress: Progress | None) -> Any:
+              progress: Progress | None, parallel: str) -> Any:
     """:func:`identify` (with one BLAS thread)."""
     from rcrid_nodes.diagnostics import assess
     from rcrid_nodes.frf import closed_loop_frf, coprime_factor_frf
     from rcrid_nodes.gain_bounds import model_set_bounds
     from rcrid_nodes.performance import worst_case_performance
     from rcrid_nodes.results import Results
+    from rcrid_nodes.side_by_side import resolved_mode, side_by_side
     from rcrid_nodes.uncertainty import ValidationData, estimate_gamma
     from rcrid_nodes.validation_design import find_resonances
 
@@ -572,7 +589,7 @@ def _identify(records: Sequence[Any], config: PipelineConfig | None,
             "identify: no validation experiments in the plan(s); gamma is quantified from "
             "validation data on other lines / conditions (add experiments with "
             "purpose: validation, or design them: rcrid design-validation / rcrid run)")
-    nominal = identify_nominal(records, cfg, progress)
+    nominal = identify_nominal(records, cfg, progress, parallel)
     C, weights, lcf, ncf, fit = (nominal.controller, nominal.weights, nominal.lcf,
                                  nominal.ncf, nominal.fit)
     frf_id, cf_id, rec_id = nominal.frf, nominal.factors, nominal.record
@@ -598,16 +615,21 @@ def _identify(records: Sequence[Any], config: PipelineConfig | None,
     gam = estimate_gamma(validation, *(response(s) for s in (fit.N_hat, fit.D_hat, ncf.Nc, ncf.Dc)),
                          controller=response(C), confidence=cfg.confidence,
                          sample_time=float(C.dt),
-                         resonances=[(r.f_hz, r.bandwidth_hz) for r in resonances])
+                         resonances=[(r.f_hz, r.bandwidth_hz) for r in resonances],
+                         parallel=parallel)
     t0 = stage_done("gamma", t0)
 
     # 5. performance: J(P^), Theorem 6 bound, exact worst case (mu), and
     # 6. gain bounds of the set (Section IV), guaranteed at the grid lines and, as
     #    envelopes, on every interval between them (the grid is refined until the
     #    envelopes are within bounds_rtol of the line values where the set is informative).
-    #    Both need only the model and gamma: the performance runs in a second thread
-    #    beside the bounds (numpy releases the GIL in its loops; the same numbers).
+    #    Both need only the model and gamma: the performance runs beside the bounds
+    #    (rcrid_nodes.side_by_side: a forked worker or a thread, the same numbers).
     report("performance", 0.7)
+    dt = float(rec_id.plan.sample_time)
+    # with forked workers the bounds' frequency axis is also cut in two halves (threads
+    # would only contend for the GIL there)
+    split_bounds = "processes" if resolved_mode(parallel) == "processes" else None
 
     def performance_stage() -> tuple[Any, float]:
         t_perf = time.perf_counter()
@@ -615,19 +637,19 @@ def _identify(records: Sequence[Any], config: PipelineConfig | None,
                                      gam.gamma, P_hat=fit.P_hat)
         return out, time.perf_counter() - t_perf
 
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="rcrid-performance") as pool:
-        perf_future = pool.submit(performance_stage)
-        report("gain bounds", 0.85)
+    f0 = np.geomspace(cfg.f_bounds_min, cfg.f_bounds_max_for(dt), cfg.n_bound_frequencies)
+
+    def bounds_stage() -> tuple[Any, np.ndarray, float]:
         t_bounds = time.perf_counter()
-        dt = float(rec_id.plan.sample_time)
-        f0 = np.geomspace(cfg.f_bounds_min, cfg.f_bounds_max_for(dt), cfg.n_bound_frequencies)
-        msb = model_set_bounds(fit.N_hat, fit.D_hat, ncf.Nc, ncf.Dc, gam.gamma, f0,
-                               rtol=cfg.bounds_rtol, max_points=cfg.bounds_max_points)
-        f, elem, sv = msb.f_hz, msb.points.elementwise, msb.points.singular_values
-        P_nom = freqresp(fit.P_hat, f)
-        t_bounds = time.perf_counter() - t_bounds
-        perf, timings["performance"] = perf_future.result()
-    timings["gain bounds"] = t_bounds
+        out = model_set_bounds(fit.N_hat, fit.D_hat, ncf.Nc, ncf.Dc, gam.gamma, f0,
+                               rtol=cfg.bounds_rtol, max_points=cfg.bounds_max_points,
+                               parallel=split_bounds)
+        return out, freqresp(fit.P_hat, out.f_hz), time.perf_counter() - t_bounds
+
+    report("gain bounds", 0.85)
+    (msb, P_nom, timings["gain bounds"]), (perf, timings["performance"]) = side_by_side(
+        [bounds_stage, performance_stage], parallel)
+    f, elem, sv = msb.f_hz, msb.points.elementwise, msb.points.singular_values
     t0 = stage_done(PARALLEL_STAGES, t0)  # the wall time of the two side by side
 
     # 7. diagnostics: informativeness, well-posedness, validation resolution, transients

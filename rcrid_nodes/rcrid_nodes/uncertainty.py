@@ -22,8 +22,8 @@ and in the README ("Decisions").
 from __future__ import annotations
 
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import scipy.stats
@@ -45,10 +45,7 @@ from rcrid_nodes.model_set import (
     _stack,
     perturbation_from_factors,
 )
-
-#: Threads that bound the operating conditions side by side, at most (one per condition;
-#: each thread's numpy work runs with the GIL released).
-CONDITION_THREADS = 4
+from rcrid_nodes.side_by_side import side_by_side
 
 __all__ = [
     "ConditionUncertainty",
@@ -731,6 +728,7 @@ def estimate_gamma(
     interline: InterlineOptions | None = InterlineOptions(),
     sample_time: float | None = None,
     resonances: Sequence[tuple[float, float]] = (),
+    parallel: str = "threads",
 ) -> GammaResult:
     """Uncertainty bound gamma of the model set (13) from validation experiments ([16]).
 
@@ -763,6 +761,9 @@ def estimate_gamma(
         Known lightly damped poles ``(f_hz, half-power bandwidth_hz)`` of the closed loop
         (e.g. :func:`rcrid_nodes.validation_design.find_resonances` of the nominal model):
         the lines must resolve each within the band it may move to (A1).
+    parallel : {"threads", "processes"}
+        How the conditions, which are independent, are bounded side by side
+        (:func:`rcrid_nodes.side_by_side.side_by_side`; the same numbers).
 
     Returns
     -------
@@ -862,14 +863,9 @@ def estimate_gamma(
         return _condition_bound(cond_lines[0], cond_lines[1], interline, level, sample_time,
                                 resonances)
 
-    # the conditions are independent: side by side in threads (numpy releases the GIL in
-    # its loops), results in the order of the conditions, the same numbers
-    if len(all_lines) > 1:
-        with ThreadPoolExecutor(max_workers=min(len(all_lines), CONDITION_THREADS),
-                                thread_name_prefix="rcrid-gamma") as pool:
-            bounds = list(pool.map(bound, all_lines))
-    else:
-        bounds = [bound(cl) for cl in all_lines]
+    # the conditions are independent: side by side (forked workers or threads), results
+    # in the order of the conditions, the same numbers
+    bounds = side_by_side([partial(bound, cl) for cl in all_lines], parallel)
     for idx, ((_, lines), (cu, cvr, ff, uf)) in enumerate(zip(all_lines, bounds, strict=True)):
         per.append(cu)
         f_all.append(lines.f)

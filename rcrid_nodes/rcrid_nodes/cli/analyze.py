@@ -50,6 +50,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--allow-truncated", action="store_true",
                         help="analyse what a truncated / stopped bag holds (complete chunks; "
                              "experiments not fully recorded are left out)")
+    parser.add_argument("--parallel", choices=("processes", "threads"), default="processes",
+                        help="how independent stages run side by side: forked worker "
+                             "processes (default; about two times faster on two cores) or "
+                             "threads; the results are the same (README, Decisions)")
     parser.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     parser.add_argument("--strict", action="store_true",
                         help="exit 3 when the result carries warnings (gamma only an estimate, "
@@ -127,7 +131,8 @@ def analyze(bags: list[str], output: str | Path, config_path: str | None = None,
             plots: bool = True, progress: Any = None,
             allow_truncated: bool = False, topic_map: str | None = None,
             plan_path: str | None = None,
-            controller_path: str | None = None) -> tuple[Any, dict[str, Path]]:
+            controller_path: str | None = None,
+            parallel: str = "processes") -> tuple[Any, dict[str, Path]]:
     """Read ``bags``, identify, save to ``output``: the command without argument parsing.
 
     Parameters
@@ -150,6 +155,9 @@ def analyze(bags: list[str], output: str | Path, config_path: str | None = None,
         (:func:`rcrid_nodes.foreign_bag.read_foreign_bag`).
     plan_path, controller_path : str, optional
         With ``topic_map``: plan and controller files, for bags that carry none.
+    parallel : {"processes", "threads"}
+        Passed to :func:`rcrid_nodes.pipeline.identify` (forked workers by default: this
+        process runs no other thread; the same results either way).
 
     Returns
     -------
@@ -197,7 +205,7 @@ def analyze(bags: list[str], output: str | Path, config_path: str | None = None,
         records.append(read(bag))
         if progress:
             progress(f"read {bag} ({records[-1].n_samples} samples)", 0.0)
-    results = identify(records, config, progress=progress)
+    results = identify(records, config, progress=progress, parallel=parallel)
     paths = results.save(output, plots=plots)
     return results, paths
 
@@ -225,7 +233,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         results, paths = analyze(args.bags, output, args.config, plots=not args.no_plots, progress=bar,
                                  allow_truncated=args.allow_truncated, topic_map=args.topic_map,
-                                 plan_path=args.plan, controller_path=args.controller)
+                                 plan_path=args.plan, controller_path=args.controller,
+                                 parallel=args.parallel)
     except (ValueError, OSError) as exc:  # BagError, PlanError, config and pipeline errors
         if bar:
             bar.close()
