@@ -50,6 +50,23 @@ def test_results_in_task_order_equal_one_after_the_other(mode):
     assert _no_children_left()
 
 
+def test_one_after_the_other_where_not_forked():
+    """``threads=False``: without forked workers the tasks run in this thread, in order."""
+    order = []
+
+    def task(i):
+        def run():
+            order.append(i)
+            return threading.get_ident()
+        return run
+
+    assert side_by_side([task(0), task(1), task(2)], "threads", threads=False) == [
+        threading.get_ident()] * 3
+    assert order == [0, 1, 2]
+    pids = side_by_side([os.getpid, os.getpid], "processes", threads=False)
+    assert pids[0] == os.getpid() != pids[1]  # forked workers are still used
+
+
 def test_workers_run_at_the_same_time():
     """Two tasks that each wait for the other's file can only finish side by side."""
     def meet(mine: str, other: str):

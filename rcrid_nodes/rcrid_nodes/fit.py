@@ -1071,15 +1071,6 @@ def _lawson_steps(prob: _CoprimeProblem, first: _Step, lawson_iterations: int,
     return steps, prob.njev
 
 
-def _side_by_side_runner(parallel: str):
-    """``run(tasks) -> results``: side by side with forked workers, else a plain loop."""
-    from rcrid_nodes.side_by_side import resolved_mode, side_by_side
-
-    if resolved_mode(parallel) == "processes":
-        return lambda tasks: side_by_side(tasks, "processes")
-    return lambda tasks: [t() for t in tasks]
-
-
 def fit_control_relevant(
     data: CoprimeFactorFRF,
     lcf: CoinnerLCF,
@@ -1180,7 +1171,11 @@ def fit_control_relevant(
     # starts that reached a model of their own; both side by side (rcrid_nodes.side_by_side)
     # with forked workers, one after the other otherwise. The replay below takes the steps
     # in the order of a single loop over starts and steps: the same result either way.
-    run = _side_by_side_runner(parallel)
+    from rcrid_nodes.side_by_side import side_by_side
+
+    def run(tasks):
+        return side_by_side(tasks, parallel, threads=False)
+
     firsts = run([partial(_first_solve, prob, theta, max_iter, st, dt, C)
                   for _, theta in starts])
     njev = sum(fs.njev for fs in firsts)

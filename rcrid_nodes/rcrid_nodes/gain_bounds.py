@@ -1262,12 +1262,12 @@ def model_set_bounds(
         return _refined_bounds(systems, gamma, f, max_points, *opts, t0)
     from rcrid_nodes.side_by_side import side_by_side
 
-    k = f.size // 2  # the halves share the line f[k]
-    cap = [max(2, round(max_points * (k + 1) / (f.size + 1))), 0]
-    cap[1] = max(2, max_points + 1 - cap[0])
+    k = f.size // 2  # the halves share the line f[k]; each gets its share of the cap
+    cap_lo = max(2, round(max_points * (k + 1) / (f.size + 1)))
+    cap_hi = max(2, max_points + 1 - cap_lo)
     lo, hi = side_by_side([
-        lambda: _refined_bounds(systems, gamma, f[:k + 1], cap[0], *opts, t0),
-        lambda: _refined_bounds(systems, gamma, f[k:], cap[1], *opts, t0)], parallel)
+        lambda: _refined_bounds(systems, gamma, f[:k + 1], cap_lo, *opts, t0),
+        lambda: _refined_bounds(systems, gamma, f[k:], cap_hi, *opts, t0)], parallel)
     return _joined(lo, hi, time.perf_counter() - t0)
 
 
@@ -1279,17 +1279,12 @@ def _joined(lo: ModelSetBounds, hi: ModelSetBounds, wall_time: float) -> ModelSe
     def lines(a, b):  # per-line arrays: the boundary line once
         return _cat([a, _take(b, rest, n_hi)], [n_lo, n_hi - 1])
 
-    def intervals(a, b):
-        return np.concatenate([a, b], 0)
-
-    ex = intervals(lo.excess, hi.excess)
+    per_interval = {name: np.concatenate([getattr(lo, name), getattr(hi, name)], 0)
+                    for name in ("beta_env", "alpha_env", "beta_sv_env", "alpha_sv_env",
+                                 "wellposed_env", "excess")}
     return ModelSetBounds(
         gamma=lo.gamma, f_hz=lines(lo.f_hz, hi.f_hz), points=lines(lo.points, hi.points),
-        beta_env=intervals(lo.beta_env, hi.beta_env),
-        alpha_env=intervals(lo.alpha_env, hi.alpha_env),
-        beta_sv_env=intervals(lo.beta_sv_env, hi.beta_sv_env),
-        alpha_sv_env=intervals(lo.alpha_sv_env, hi.alpha_sv_env),
-        wellposed_env=intervals(lo.wellposed_env, hi.wellposed_env), excess=ex,
+        **per_interval,
         n_start=lo.n_start + hi.n_start - 1, n_added=lo.n_added + hi.n_added, rtol=lo.rtol,
         worst_excess=max(lo.worst_excess, hi.worst_excess),
         worst_excess_all=max(lo.worst_excess_all, hi.worst_excess_all),

@@ -331,6 +331,15 @@ class NominalModel:
     timings: dict
 
 
+def _check_parallel(where: str, parallel: str) -> None:
+    """``parallel`` is a mode of :mod:`rcrid_nodes.side_by_side`, else a named PipelineError."""
+    from rcrid_nodes.side_by_side import MODES
+
+    if parallel not in MODES:
+        raise PipelineError(f"{where}: parallel must be one of {', '.join(MODES)}, "
+                            f"got {short_repr(parallel)}")
+
+
 def identify_nominal(
     records: Sequence[Any],
     config: PipelineConfig | None = None,
@@ -368,11 +377,8 @@ def identify_nominal(
         The identification FRF's median signal-to-noise ratio is below :data:`MIN_FRF_SNR`.
     """
     from rcrid_nodes.blas_threads import single_blas_thread
-    from rcrid_nodes.side_by_side import MODES
 
-    if parallel not in MODES:
-        raise PipelineError(f"identify_nominal: parallel must be one of {', '.join(MODES)}, "
-                            f"got {short_repr(parallel)}")
+    _check_parallel("identify_nominal", parallel)
     with single_blas_thread():  # small matrices: BLAS threads only contend (issue 12)
         return _identify_nominal(records, config, progress, parallel)
 
@@ -559,11 +565,8 @@ def identify(
         Any named error of the steps (FRF, fit, model set).
     """
     from rcrid_nodes.blas_threads import single_blas_thread
-    from rcrid_nodes.side_by_side import MODES
 
-    if parallel not in MODES:
-        raise PipelineError(f"identify: parallel must be one of {', '.join(MODES)}, "
-                            f"got {short_repr(parallel)}")
+    _check_parallel("identify", parallel)
     with single_blas_thread():  # small matrices: BLAS threads only contend (issue 12)
         return _identify(records, config, progress, parallel)
 

@@ -65,7 +65,8 @@ def resolved_mode(mode: str) -> str:
     return mode
 
 
-def side_by_side(tasks: Sequence[Callable[[], T]], mode: str = "threads") -> list[T]:
+def side_by_side(tasks: Sequence[Callable[[], T]], mode: str = "threads",
+                 threads: bool = True) -> list[T]:
     """Run ``tasks`` (functions without arguments) together; their results in task order.
 
     Parameters
@@ -74,6 +75,10 @@ def side_by_side(tasks: Sequence[Callable[[], T]], mode: str = "threads") -> lis
         Independent pure computations.
     mode : {"processes", "threads"}
         Forked workers or threads (module docstring); the same results either way.
+    threads : bool
+        Where the tasks do not run in forked workers (``mode="threads"``, or the fallback):
+        in threads (default), or one after the other (``False``: for tasks that would only
+        contend for the GIL).
 
     Returns
     -------
@@ -87,16 +92,14 @@ def side_by_side(tasks: Sequence[Callable[[], T]], mode: str = "threads") -> lis
     SideBySideError
         A worker process died without a result (killed, out of memory).
     """
-    if len(tasks) <= 1:
+    forked = resolved_mode(mode) == "processes"
+    if len(tasks) <= 1 or not (forked or threads):
         return [t() for t in tasks]
-    if resolved_mode(mode) == "threads":
+    if not forked:
         with ThreadPoolExecutor(max_workers=len(tasks) - 1,
                                 thread_name_prefix="rcrid-side-by-side") as pool:
-            futures = [pool.submit(t) for t in tasks[1:]]
-            first = _outcome(tasks[0])
-            rest = [f.exception() or f.result() for f in futures]
-            outcomes = [first] + [("raised", r) if isinstance(r, BaseException) else
-                                  ("ok", r, []) for r in rest]
+            futures = [pool.submit(_outcome, t) for t in tasks[1:]]
+            outcomes = [_outcome(tasks[0])] + [f.result() for f in futures]
         return _unpack(outcomes)
     children: list[tuple[int, int]] = []
     try:
