@@ -134,10 +134,12 @@ def test_chain_against_the_truth(name, tmp_path):
         Po = true_plant_frf(f_dense[inside], cond, stage=stage)
         sv = np.linalg.svd(Po, compute_uv=False)
         mag = np.abs(Po)
-        assert np.all(sv[:, 0] <= a["beta_sv_env"][k] * (1 + 1e-9)), cond
-        assert np.all(sv[:, -1] >= a["alpha_sv_env"][k] * (1 - 1e-9)), cond
-        assert np.all(mag <= a["beta_elem_env"][k] * (1 + 1e-9)), cond
-        assert np.all(mag >= a["alpha_elem_env"][k] * (1 - 1e-9)), cond
+        # no slack: the bounds are guaranteed to the last digit (the truth is at most 0.95
+        # of the upper envelopes and the lower ones at most 0.92 of the truth here)
+        assert np.all(sv[:, 0] <= a["beta_sv_env"][k]), cond
+        assert np.all(sv[:, -1] >= a["alpha_sv_env"][k]), cond
+        assert np.all(mag <= a["beta_elem_env"][k]), cond
+        assert np.all(mag >= a["alpha_elem_env"][k]), cond
     # beta is finite over the control band: the bounds say something there
     cb = (f_grid >= 0.5 * bw) & (f_grid <= bw)
     assert np.all(np.isfinite(a["beta_sv"][cb]))
