@@ -7,9 +7,11 @@ import pytest
 
 from rcrid_nodes import factorizations as fz
 from rcrid_nodes.controller import cexp
+from rcrid_nodes.gain_bounds import sup_gain
 from rcrid_nodes.lti import freqresp
-from rcrid_nodes.model_set import model_from_perturbation, perturbation_from_plant
+from rcrid_nodes.model_set import LFT, model_from_perturbation, perturbation_from_plant
 from rcrid_nodes.performance import (
+    WC_SEARCH_ITERATIONS,
     _weighted_closed_loop,
     criterion,
     peak_search,
@@ -139,3 +141,26 @@ def test_hinf_bound_encloses_the_norm_on_the_whole_circle():
     dense = float(np.linalg.svd(freqresp(G, f), compute_uv=False)[:, 0].max())
     assert abs(hb.lower - dense) <= 1e-6 * dense
     assert dense <= hb.upper <= dense * (1 + 1e-3)
+
+
+@pytest.mark.parametrize("k_in, p", [(2, 4), (3, 6), (1, 2)])
+def test_wc_search_iterations_reach_the_optimum(k_in, p):
+    """``WC_SEARCH_ITERATIONS`` reductions give the value of 90 to rounding (random LFTs).
+
+    The J_WC lines are LFTs ``[0, E; U, A]`` with ``k_in`` = axes and ``p`` = 2 axes; random
+    blocks of those shapes (and of 3 axes) are a harder test than the inner ``U``, ``E`` of
+    the stage. 40 reductions already leave 1e-13, 30 leave 1e-9: the count is not idle.
+    """
+    rng = np.random.default_rng(k_in * 10 + p)
+
+    def c(*shape):
+        return rng.standard_normal(shape) + 1j * rng.standard_normal(shape)
+
+    n = 3000
+    lft = LFT(0.3 * c(n, k_in, k_in), c(n, k_in, p), c(n, p, k_in), c(n, p, p))
+    ref = sup_gain(lft, 0.5, 90, attain=False).beta
+    got = sup_gain(lft, 0.5, WC_SEARCH_ITERATIONS, attain=False).beta
+    coarse = sup_gain(lft, 0.5, 30, attain=False).beta
+    assert np.all(np.isfinite(ref)) and np.all(np.isfinite(got))
+    assert np.max(np.abs(got / ref - 1)) <= 4e-15
+    assert np.max(coarse / ref - 1) > 1e-11  # fewer reductions do show

@@ -44,6 +44,16 @@ __all__ = [
 #: sample frequency ``1 / dt``).
 F_MIN_HZ: float = 0.1
 F_MAX_FS: float = 0.4995
+#: Golden-section reductions of the D-scale search of ``J_WC`` at every line of the peak
+#: search (:func:`worst_case_performance`; the attaining perturbation at the peak keeps the
+#: default 90 of :func:`rcrid_nodes.gain_bounds.sup_gain`). The bracket of ``log d`` is at
+#: most 50 wide, so 50 reductions narrow it to ``50 * 0.618^50 = 1.8e-9``. Each line value
+#: is verified at whatever scale the search ends on, so the count decides tightness, never
+#: validity: at a smooth minimum the value is exact to rounding (the error is quadratic in
+#: the bracket), at a kink (two eigenvalues meeting) at most about ``2e-9`` relative above
+#: the best scale's. Measured on the default stage against 90: every line value within
+#: 1.1e-15, the peak unchanged, the search 0.3 s shorter.
+WC_SEARCH_ITERATIONS: int = 50
 
 
 class PerformanceError(RcridError):
@@ -515,7 +525,8 @@ def worst_case_performance(
         su = np.linalg.svd(lft.h21, compute_uv=False)
         se = np.linalg.svd(lft.h12, compute_uv=False)
         defect[0] = max(defect[0], float(np.max(np.abs(su - 1))), float(np.max(np.abs(se - 1))))
-        return sup_gain(lft, gamma, attain=False).beta  # the bound only (the same beta)
+        # the bound only (the same beta), WC_SEARCH_ITERATIONS scale reductions
+        return sup_gain(lft, gamma, WC_SEARCH_ITERATIONS, attain=False).beta
 
     jn = peak_search(nominal, f_hz, **search)
     jw = peak_search(worst, f_hz, **search)
