@@ -70,7 +70,7 @@ SAMPLE_FIELDS = {"/stage/y": ("y", "position"), "/stage/u": ("u", "effort"),
 
 #: Runs in a fresh interpreter on one checkout: argv = bag, output folder.
 _DRIVER = r"""
-import inspect, json, os, resource, sys, time
+import inspect, json, resource, sys, time
 t0, c0 = time.perf_counter(), time.process_time()
 from rcrid_nodes.bag import read_bag
 from rcrid_nodes.pipeline import identify

@@ -44,6 +44,7 @@ __all__ = [
 #: sample frequency ``1 / dt``).
 F_MIN_HZ: float = 0.1
 F_MAX_FS: float = 0.4995
+
 #: Golden-section reductions of the D-scale search of ``J_WC`` at every line of the peak
 #: search (:func:`worst_case_performance`; the attaining perturbation at the peak keeps the
 #: default 90 of :func:`rcrid_nodes.gain_bounds.sup_gain`). The bracket of ``log d`` is at
