@@ -46,6 +46,7 @@ from rcrid_nodes.performance import (
     weighted_closed_loop,
     worst_case_performance,
 )
+from sim_plant.zoo import dense_frequency_grid
 
 #: (axes, sample time [s], masses [kg], flexible modes (Hz, damping)) of the two truths.
 CASES = {
@@ -517,9 +518,16 @@ def test_criterion_equals_the_closed_loop_of_python_control(n):
                   / np.abs(1 + Cf * Pf))
         np.testing.assert_allclose(r.per_frequency, closed, rtol=1e-9)
     # the enclosure over the whole unit circle [0, 0.5 / dt] contains the sampled values
-    hb = hinf_bound(weighted_closed_loop(P, C, W), r.f_hz)
+    G = weighted_closed_loop(P, C, W)
+    hb = hinf_bound(G, r.f_hz)
     assert r.value <= hb.upper and hb.lower <= hb.upper <= 1.01 * max(hb.lower, r.value)
     assert 0.0 <= hb.f_peak_hz <= 0.5 / dt
+    # and the truth between its points: a dense grid refined at every pole of the loop
+    fd = dense_frequency_grid(np.linalg.eigvals(np.asarray(G.A)), f_min=1e-3,
+                              f_max=0.4999 / dt, sample_time=dt)
+    fd = np.concatenate([[0.0], fd, [0.5 / dt]])  # and the ends of the circle
+    dense = float(np.linalg.svd(freqresp(G, fd), compute_uv=False)[:, 0].max())
+    assert dense <= hb.upper
 
 
 @pytest.mark.parametrize("n", [1, 3])
