@@ -194,6 +194,32 @@ def test_player_refuses_a_per_sample_bag_with_a_gap(tmp_path: Path, ros_env: dic
     assert "/stage/u" in player.stderr and "1234" in player.stderr, player.stderr
 
 
+def test_player_refuses_a_bag_without_signal_topics(tmp_path: Path, ros_env: dict[str, str]) -> None:
+    """Neither the rig's blocks nor per-sample topics: refused by the reader's own rule
+    (:func:`rcrid_nodes.recording.is_block_bag`), the missing topic named, as ``rcrid
+    analyze`` names it, instead of replaying a bag nothing can be identified from."""
+    bag = tmp_path / "latched_only"
+    latched = {t: RECORDED_TOPICS[t] for t in ("/experiment/plan", "/controller/cexp")}
+    with BagWriter(bag, latched) as w:
+        w.write("/experiment/plan", 0, encode_string('{"name": "player-test"}'))
+        w.write("/controller/cexp", 0, encode_string('{"name": "C"}'))
+    player = subprocess.run([str(VENV_BIN / "player_node"), "--ros-args", "-p", f"bag:={bag}",
+                             "-p", "wait_timeout:=5.0"],
+                            env=ros_env, capture_output=True, text=True, timeout=60)
+    assert player.returncode == 2, player.stderr
+    assert "/stage/y" in player.stderr, player.stderr
+
+
+def test_block_or_per_sample_is_one_rule() -> None:
+    from rcrid_nodes.recording import BLOCK_TOPICS, SAMPLE_TOPICS, is_block_bag
+
+    blocks, samples = set(BLOCK_TOPICS), set(SAMPLE_TOPICS)
+    assert is_block_bag(blocks | {"/experiment/plan"})
+    assert not is_block_bag(samples)
+    assert not is_block_bag(blocks | samples)  # both kinds: read (and replayed) per sample
+    assert not is_block_bag({"/experiment/plan", "/controller/cexp"})
+
+
 def test_player_names_a_missing_bag(tmp_path: Path, ros_env: dict[str, str]) -> None:
     missing = tmp_path / "nope"
     player = subprocess.run(

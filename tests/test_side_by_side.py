@@ -90,6 +90,58 @@ def test_workers_run_at_the_same_time():
                 os.remove(base + x)
 
 
+def _most_at_once(spans: list[tuple[float, float]]) -> int:
+    """Largest number of ``(start, end)`` spans that overlap."""
+    events = sorted([(t0, 1) for t0, _ in spans] + [(t1, -1) for _, t1 in spans],
+                    key=lambda e: (e[0], e[1]))
+    most = now = 0
+    for _, step in events:
+        now += step
+        most = max(most, now)
+    return most
+
+
+@pytest.mark.parametrize("mode", ["processes", "threads"])
+def test_at_most_at_once_tasks_run_together(mode):
+    """Seven tasks with ``at_once=3``: never more than three at a time, yet side by side.
+
+    Each task reports when it ran (the monotonic clock is the same in every process): a
+    worker's place goes to the next task only after it delivered, so the spans prove it.
+    """
+    def task(i):
+        def run():
+            t0 = time.monotonic()
+            time.sleep(0.15)
+            return i, os.getpid(), t0, time.monotonic()
+        return run
+
+    got = side_by_side([task(i) for i in range(7)], mode, at_once=3)
+    assert [g[0] for g in got] == list(range(7))  # results in task order
+    spans = [(g[2], g[3]) for g in got]
+    assert 2 <= _most_at_once(spans) <= 3
+    if mode == "processes":
+        assert got[0][1] == os.getpid() and len({g[1] for g in got[1:]}) == 6
+    assert _no_children_left()
+
+
+def test_at_once_one_runs_here_one_after_the_other():
+    assert side_by_side([os.getpid, os.getpid], "processes", at_once=1) == [os.getpid()] * 2
+    with pytest.raises(ValueError, match="at_once must be at least 1, got 0"):
+        side_by_side([os.getpid, os.getpid], "processes", at_once=0)
+
+
+def test_large_results_of_workers_at_once():
+    """Results far beyond a pipe's buffer from several children delivering together."""
+    def big(seed):
+        return lambda: np.random.default_rng(seed).standard_normal(300_000)  # 2.4 MB
+
+    tasks = [big(s) for s in range(5)]
+    for got, want in zip(side_by_side(tasks, "processes", at_once=3), [t() for t in tasks],
+                         strict=True):
+        np.testing.assert_array_equal(got, want)
+    assert _no_children_left()
+
+
 class _NamedError(ValueError):
     pass
 

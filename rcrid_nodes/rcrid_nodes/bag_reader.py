@@ -61,6 +61,7 @@ from rcrid_nodes.recording import (
     _require,
     _require_sample,
     block_decoder,
+    is_block_bag,
     sample_decoder,
 )
 from rcrid_nodes.topics import JOINT_STATE, JOINT_TRAJECTORY
@@ -266,11 +267,6 @@ def _stream(
     return _Stream(reader.latched, counts, stored, reader.mismatch, cut, dict(reader.next_k))
 
 
-def _is_block_bag(topics: Collection[str]) -> bool:
-    """True for a bag of the block rig (a block topic present, no per-sample topic)."""
-    return any(t in topics for t in BLOCK_TOPICS) and not any(t in topics for t in SAMPLE_TOPICS)
-
-
 
 def _read_whole(
     label: Path,
@@ -281,7 +277,7 @@ def _read_whole(
 ) -> tuple[Any, Any, dict[str, np.ndarray], int]:
     """The whole-file reader: every message in memory, every contract violation named."""
     topics, cut = _read_topics(label, files, meta, allow_truncated)
-    blocks = _is_block_bag(topics)
+    blocks = is_block_bag(topics)
     for topic in (BLOCK_TOPICS if blocks else SAMPLE_TOPICS):
         if blocks:
             _require(label, topics, topic, JOINT_TRAJECTORY)
@@ -323,7 +319,7 @@ def _read_stream(
     """The streaming reader (:func:`_stream`), then the checks of :func:`_read_whole`."""
     store = ["/stage/y", "/stage/u"] + ([] if planned_reference else list(_REFERENCE_COLUMNS))
     s = _stream(label, files, meta, allow_truncated, store, check_excitation or planned_reference)
-    blocks = _is_block_bag(s.counts)
+    blocks = is_block_bag(s.counts)
     types = {t: s.counts.get(t, ("",))[0]
              for t in (*SAMPLE_TOPICS, *BLOCK_TOPICS, PLAN_TOPIC, CONTROLLER_TOPIC)}
     if blocks:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import warnings
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -56,6 +56,15 @@ PLAN_TOPIC = by_role("plan").name
 #: Types of the sample topics in bags written before JointState.
 LEGACY_TYPES = frozenset(str(t.legacy_type) for t in SAMPLES)
 CONTROLLER_TOPIC = by_role("controller").name
+
+
+def is_block_bag(topics: Collection[str]) -> bool:
+    """True for a bag of the block rig: a block topic present and no per-sample topic.
+
+    Every other bag (per sample, written before JointState, or holding both kinds) is read
+    per sample; the bag reader and the player both decide by this.
+    """
+    return any(t in topics for t in BLOCK_TOPICS) and not any(t in topics for t in SAMPLE_TOPICS)
 
 
 def _require(

@@ -19,6 +19,11 @@ data; results come back in task order):
   (``rcrid analyze``) asks for ``"processes"``.
 - ``"threads"``: a thread per task (numpy releases the GIL in its loops).
 
+At most :func:`default_at_once` tasks of one call run at once (the first one in this
+process included): a plan with many validation conditions does not fork a child per
+condition on a small machine. The next task starts when a worker has delivered its
+result; which worker runs a task never changes its result.
+
 Assumption of the ``"processes"`` mode: a task changes nothing the caller reads afterwards
 except through its return value (a child's changes stay in the child). Every task given
 here is a pure function of its inputs.
@@ -28,6 +33,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import selectors
 import threading
 import traceback
 import warnings
@@ -35,12 +41,18 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Literal, TypeVar
 
-__all__ = ["MODES", "Mode", "SideBySideError", "side_by_side", "resolved_mode"]
+__all__ = ["MIN_AT_ONCE", "MODES", "Mode", "SideBySideError", "default_at_once", "resolved_mode",
+           "side_by_side"]
 
 T = TypeVar("T")
 #: How :func:`side_by_side` runs its tasks.
 Mode = Literal["processes", "threads"]
 MODES: tuple[str, ...] = ("processes", "threads")
+#: Tasks of one call that may run at once on any machine: every call of the default plan
+#: has at most 3 (fit starts, validation conditions, the performance beside the two halves
+#: of the gain bounds), so the cap changes nothing there; the former thread pool of the
+#: gamma stage had 4.
+MIN_AT_ONCE = 4
 
 
 class SideBySideError(RuntimeError):
@@ -65,8 +77,20 @@ def resolved_mode(mode: str) -> str:
     return mode
 
 
+def default_at_once() -> int:
+    """Tasks of one :func:`side_by_side` call run at once by default.
+
+    The cores this process may use, at least :data:`MIN_AT_ONCE`.
+    """
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return max(MIN_AT_ONCE, cores)
+
+
 def side_by_side(tasks: Sequence[Callable[[], T]], mode: str = "threads",
-                 threads: bool = True) -> list[T]:
+                 threads: bool = True, at_once: int | None = None) -> list[T]:
     """Run ``tasks`` (functions without arguments) together; their results in task order.
 
     Parameters
@@ -79,6 +103,9 @@ def side_by_side(tasks: Sequence[Callable[[], T]], mode: str = "threads",
         Where the tasks do not run in forked workers (``mode="threads"``, or the fallback):
         in threads (default), or one after the other (``False``: for tasks that would only
         contend for the GIL).
+    at_once : int, optional
+        Most tasks running at the same time, the first one (in this process) included;
+        default :func:`default_at_once`. The others wait for a free worker.
 
     Returns
     -------
@@ -91,31 +118,69 @@ def side_by_side(tasks: Sequence[Callable[[], T]], mode: str = "threads",
         The exception of the first task (in task order) that raised one.
     SideBySideError
         A worker process died without a result (killed, out of memory).
+    ValueError
+        ``at_once`` is below 1, or ``mode`` is not one of :data:`MODES`.
     """
+    limit = default_at_once() if at_once is None else int(at_once)
+    if limit < 1:
+        raise ValueError(f"side_by_side: at_once must be at least 1, got {at_once!r}")
     forked = resolved_mode(mode) == "processes"
-    if len(tasks) <= 1 or not (forked or threads):
+    if len(tasks) <= 1 or limit == 1 or not (forked or threads):
         return [t() for t in tasks]
     if not forked:
-        with ThreadPoolExecutor(max_workers=len(tasks) - 1,
+        with ThreadPoolExecutor(max_workers=min(limit - 1, len(tasks) - 1),
                                 thread_name_prefix="rcrid-side-by-side") as pool:
             futures = [pool.submit(_outcome, t) for t in tasks[1:]]
             outcomes = [_outcome(tasks[0])] + [f.result() for f in futures]
         return _unpack(outcomes)
-    children: list[tuple[int, int]] = []
+    return _unpack(_forked(tasks, limit))
+
+
+def _forked(tasks: Sequence[Callable[[], Any]], limit: int) -> list[tuple]:
+    """Outcomes of ``tasks``: the first here, the others in forked children.
+
+    At most ``limit - 1`` children run beside the first task, ``limit`` after it; each is
+    read as it delivers and its place given to the next task.
+    """
+    outcomes: list[tuple | None] = [None] * len(tasks)
+    pending = list(range(1, len(tasks)))
+    running: dict[int, tuple[int, int, list[bytes]]] = {}  # fd -> (task, pid, chunks)
+    sel = selectors.DefaultSelector()
+
+    def start(slots: int) -> None:
+        while pending and len(running) < slots:
+            k = pending.pop(0)
+            pid, fd = _fork(tasks[k])
+            running[fd] = (k, pid, [])
+            sel.register(fd, selectors.EVENT_READ)
+
     try:
-        for t in tasks[1:]:
-            children.append(_fork(t))
-        outcomes = [_outcome(tasks[0])]
+        start(limit - 1)
+        outcomes[0] = _outcome(tasks[0])
         if outcomes[0][0] == "raised":  # the first task's exception wins: stop the others
             raise outcomes[0][1]
-        while children:
-            pid, fd = children.pop(0)
-            outcomes.append(_collect(pid, fd, len(outcomes)))
+        start(limit)
+        while running:
+            for key, _ in sel.select():
+                fd = key.fd
+                k, pid, chunks = running[fd]
+                chunk = os.read(fd, 1 << 20)
+                if chunk:
+                    chunks.append(chunk)
+                    continue
+                sel.unregister(fd)
+                del running[fd]
+                os.close(fd)
+                _, status = os.waitpid(pid, 0)
+                outcomes[k] = _delivered(b"".join(chunks), pid, status, k)
+                start(limit)
     except BaseException:  # interrupted here (Ctrl-C, a worker's death): no worker outlives it
-        for pid, fd in children:
+        for fd, (_, pid, _) in running.items():
             _kill(pid, fd)
         raise
-    return _unpack(outcomes)
+    finally:
+        sel.close()
+    return outcomes  # type: ignore[return-value]
 
 
 def _outcome(task: Callable[[], Any]) -> tuple:
@@ -196,18 +261,8 @@ def _kill(pid: int, fd: int) -> None:
             pass
 
 
-def _collect(pid: int, fd: int, k: int) -> tuple:
-    """Read the result of the child ``pid`` and reap it (killed if this is interrupted)."""
-    chunks = []
-    try:
-        while chunk := os.read(fd, 1 << 20):
-            chunks.append(chunk)
-    except BaseException:
-        _kill(pid, fd)
-        raise
-    os.close(fd)
-    _, status = os.waitpid(pid, 0)
-    data = b"".join(chunks)
+def _delivered(data: bytes, pid: int, status: int, k: int) -> tuple:
+    """The outcome of worker ``k`` (pid ``pid``, wait status ``status``) from its bytes."""
     if not data:
         raise SideBySideError(f"side_by_side: worker {k} (pid {pid}) ended without a result "
                               f"(wait status {status}: killed or out of memory)")

@@ -48,7 +48,13 @@ from rcrid_nodes.cdr import BlockCodec, encode_clock, sample_time_ns
 from rcrid_nodes.errors import BagError
 from rcrid_nodes.qos import EXPERIMENT_QOS, LATCHED_QOS, TOPIC_CLOCK, TOPIC_QOS, message_class
 from rcrid_nodes.rawio import ConfigError, ParamSpec, RigError, StopRequest, declare_checked, node_main
-from rcrid_nodes.recording import BLOCK_TOPICS, CONTROLLER_TOPIC, PLAN_TOPIC, SAMPLE_TOPICS
+from rcrid_nodes.recording import (
+    BLOCK_TOPICS,
+    CONTROLLER_TOPIC,
+    PLAN_TOPIC,
+    SAMPLE_TOPICS,
+    is_block_bag,
+)
 from rcrid_nodes.topics import block_samples, by_name
 
 PARAMS = (
@@ -78,7 +84,7 @@ class PlayerNode(Node):
         latched: set[str] = set()
         self.record = None  # a per-sample bag, replayed as blocks
         topics = self.info["topics"]
-        if any(t in topics for t in SAMPLE_TOPICS) and not any(t in topics for t in BLOCK_TOPICS):
+        if not is_block_bag(topics):
             try:
                 self.record = read_bag(bag, check_excitation=False)
             except (BagError, OSError) as exc:
