@@ -30,6 +30,10 @@ identification node does (``cpu`` counts the workers' CPU time too).
 The same is run on the code of each of :data:`BASE_REVS` (extracted with ``git archive``)
 in the same run, interleaved, best of :data:`REPEATS` each; every baseline's results are
 checked equal to the current ones (every summary number and array to 1e-12).
+Every driver runs with Python's bytecode cache on (in :data:`PYCACHE`, whatever
+``PYTHONDONTWRITEBYTECODE`` says), as an installed package or a second ``rcrid analyze``
+has it: the first of the runs of a code version fills it, so the best is a warm run (without
+it every run compiles rcrid's modules again, about 0.1 s).
 """
 
 from __future__ import annotations
@@ -45,6 +49,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+#: Bytecode cache of the drivers (``PYTHONPYCACHEPREFIX``; ``.bench/`` is not in git).
+PYCACHE = ROOT / ".bench" / "pycache"
 #: Baselines of the ratio: the code before the bag -> results speed-up of issue 12, and
 #: main before the second round (gamma by closed forms, the performance search without
 #: attaining perturbations).
@@ -176,7 +182,8 @@ def _run_driver(code: Path, bag: Path, out: Path, parallel: str = "processes") -
     identification node ``"threads"``); code without the option runs as it did.
     """
     env = dict(os.environ, PYTHONPATH=f"{code / 'rcrid_nodes'}{os.pathsep}{code / 'sim_plant'}",
-               MPLBACKEND="Agg")
+               MPLBACKEND="Agg", PYTHONPYCACHEPREFIX=str(PYCACHE))
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-c", _DRIVER, str(bag), str(out), parallel], env=env,
                           check=True, capture_output=True, text=True)
