@@ -267,7 +267,6 @@ def _stream(
     return _Stream(reader.latched, counts, stored, reader.mismatch, cut, dict(reader.next_k))
 
 
-
 def _read_whole(
     label: Path,
     files: list[Path],
